@@ -1,0 +1,26 @@
+# Quick start: `make demo` runs the main job on the bundled scene bag, `make test` runs the
+# tests; both set up first. Every ROS process started from here stays on loopback.
+SHELL := /bin/bash
+VENV := .venv
+PY := $(VENV)/bin/python
+export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
+# Numba caches compiled kernels beside the sources; keep them out of the way of git.
+export NUMBA_CACHE_DIR := $(CURDIR)/.cache/numba
+
+.PHONY: setup test demo bench soak lint clean
+
+setup:
+	@scripts/setup.sh
+
+test: setup
+	$(PY) -m pytest test -q -p no:cacheprovider
+
+demo: setup
+	$(PY) -m nbv_tools.demo
+
+bench: setup
+	$(VENV)/bin/nbv bench mapping
+	$(VENV)/bin/nbv bench plan
+
+clean:
+	rm -rf build .cache out

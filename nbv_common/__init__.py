@@ -1,0 +1,1 @@
+"""What every part shares: the cell description, parameter declaration, QoS profiles."""

@@ -1,0 +1,49 @@
+"""The one ``main()`` shape of every node of the cell (jazzy: rclpy.init is no context manager)."""
+from __future__ import annotations
+
+import sys
+from typing import Callable, Sequence
+
+import rclpy
+from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.node import Node
+
+from nbv_common.cell import ParameterError
+
+# Exit status of a node that refused its parameters: launchers tell it from a crash.
+EXIT_BAD_PARAMETERS = 2
+
+
+def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None,
+             threads: int = 4) -> int:
+    """Init rclpy, build the node, spin it until shutdown; return the process exit status.
+
+    A ParameterError from the node's constructor is logged as fatal and exits with status 2.
+    """
+    rclpy.init(args=args)
+    node = None
+    status = 0
+    try:
+        node = factory()
+        executor = MultiThreadedExecutor(num_threads=threads)
+        executor.add_node(node)
+        try:
+            executor.spin()
+        finally:
+            executor.shutdown()
+    except ParameterError as err:
+        rclpy.logging.get_logger('nbv').fatal(f'refusing to start: {err}')
+        status = EXIT_BAD_PARAMETERS
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        if rclpy.ok():
+            rclpy.try_shutdown()
+    return status
+
+
+def main_with(factory: Callable[[], Node]) -> None:
+    """``sys.exit(run_node(factory, sys.argv))``: the body of each console entry point."""
+    sys.exit(run_node(factory, sys.argv))

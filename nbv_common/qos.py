@@ -1,0 +1,24 @@
+"""Named QoS profiles of the cell's topics (see docs/ros-interface.md)."""
+from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy,
+                       qos_profile_sensor_data)
+
+# Depth and camera_info: best effort, keep last, as camera drivers publish them; a late frame
+# is worth less than the next one.
+SENSOR_QOS = qos_profile_sensor_data
+
+# camera_pose: reliable so that pairing frames with poses sees every pose; 10 deep covers a
+# burst at 30 Hz while the subscriber is busy.
+POSE_QOS = QoSProfile(depth=10, history=HistoryPolicy.KEEP_LAST,
+                      reliability=ReliabilityPolicy.RELIABLE,
+                      durability=DurabilityPolicy.VOLATILE)
+
+# target_pose: only the newest target matters.
+TARGET_QOS = QoSProfile(depth=1, history=HistoryPolicy.KEEP_LAST,
+                        reliability=ReliabilityPolicy.RELIABLE,
+                        durability=DurabilityPolicy.VOLATILE)
+
+# The map, candidate sets, reference points and markers: latched, so a late joiner gets the
+# latest one at once, and depth 1 so a slow subscriber sees the newest revision, not a backlog.
+LATCHED_QOS = QoSProfile(depth=1, history=HistoryPolicy.KEEP_LAST,
+                         reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)

@@ -1,0 +1,1 @@
+"""The `nbv` command: launch, replay, make-scenes, reconstruct, bench, experiment."""

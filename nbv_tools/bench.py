@@ -1,0 +1,21 @@
+"""`nbv bench mapping|plan`: the speed and agreement figures, each against its reference."""
+from __future__ import annotations
+
+import importlib
+
+BENCH_MODULES = ('nbv_tools.bench_mapping', 'nbv_tools.bench_plan')
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser('bench', help='benchmarks against the reference implementations',
+                              description='Benchmarks that print a table (or --json) of our '
+                              'figures beside the reference measured in the same run.')
+    sub = p.add_subparsers(dest='bench', metavar='BENCH', required=True)
+    for name in BENCH_MODULES:
+        try:
+            module = importlib.import_module(name)
+        except ModuleNotFoundError as err:
+            if err.name != name:
+                raise
+            continue
+        module.register(sub)

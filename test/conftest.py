@@ -1,0 +1,226 @@
+"""Test harness: nodes as subprocesses on a private ROS domain, and an in-test rclpy client.
+
+Every ROS process a test starts gets ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` and the test's
+own ``ROS_DOMAIN_ID``; every process is torn down when the test ends, pass or fail, and the
+session fails if any process of ours is still alive at its end.
+"""
+from __future__ import annotations
+
+import os
+from pathlib import Path
+import random
+import signal
+import subprocess
+import sys
+import threading
+import time
+from typing import Any, Callable, Iterable
+
+import pytest
+import yaml
+
+# Before anything imports rclpy: DDS traffic of the test process itself stays on loopback.
+os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+
+REPO = Path(__file__).resolve().parent.parent
+VENV_BIN = Path(sys.executable).parent
+_STARTED: list[subprocess.Popen] = []
+_rng = random.Random(os.getpid() ^ int(time.time() * 1000))
+
+
+def wait_for(predicate: Callable[[], Any], timeout: float, interval: float = 0.02,
+             what: str = 'condition') -> Any:
+    """Poll ``predicate`` on a steady clock until it returns a truthy value or ``timeout`` [s].
+
+    Returns that value; raises AssertionError naming ``what`` at the deadline.
+    """
+    deadline = time.monotonic() + timeout
+    while True:
+        value = predicate()
+        if value:
+            return value
+        if time.monotonic() >= deadline:
+            raise AssertionError(f'timed out after {timeout:g} s waiting for {what}')
+        time.sleep(interval)
+
+
+def free_domain_id() -> int:
+    """A random ROS domain (1..100), so that parallel runs on one machine do not meet."""
+    return _rng.randint(1, 100)
+
+
+@pytest.fixture
+def ros_env() -> dict[str, str]:
+    """Environment for ROS processes of this test: private domain, loopback discovery."""
+    env = dict(os.environ)
+    env['ROS_DOMAIN_ID'] = str(free_domain_id())
+    env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    env['PYTHONUNBUFFERED'] = '1'
+    env.setdefault('NUMBA_CACHE_DIR', str(REPO / '.cache' / 'numba'))
+    return env
+
+
+class NodeProcess:
+    """A started console script with its log; ``stop()`` is safe to call more than once."""
+
+    def __init__(self, name: str, proc: subprocess.Popen, log_path: Path) -> None:
+        self.name = name
+        self.proc = proc
+        self.log_path = log_path
+
+    @property
+    def pid(self) -> int:
+        return self.proc.pid
+
+    def log(self) -> str:
+        try:
+            return self.log_path.read_text(errors='replace')
+        except OSError:
+            return ''
+
+    def alive(self) -> bool:
+        return self.proc.poll() is None
+
+    def stop(self, timeout: float = 5.0) -> int | None:
+        """SIGINT, wait ``timeout``, then SIGKILL the process group; the exit status."""
+        if self.proc.poll() is None:
+            try:
+                self.proc.send_signal(signal.SIGINT)
+                self.proc.wait(timeout=timeout)
+            except subprocess.TimeoutExpired:
+                pass
+        _kill_group(self.proc)
+        return self.proc.returncode
+
+    def kill9(self) -> None:
+        """SIGKILL now (a crash), and reap it."""
+        _kill_group(self.proc)
+
+
+def _kill_group(proc: subprocess.Popen) -> None:
+    # Each process runs in its own session, so the group holds it and anything it started.
+    try:
+        os.killpg(proc.pid, signal.SIGKILL)
+    except (ProcessLookupError, PermissionError):
+        pass
+    try:
+        proc.wait(timeout=5)
+    except subprocess.TimeoutExpired:
+        pass
+
+
+def write_params(path: Path, node_name: str, params: dict[str, Any] | None,
+                 shared: dict[str, Any] | None = None) -> Path:
+    """Write a parameter file with ``shared`` under ``/**`` and ``params`` under the node."""
+    doc: dict[str, Any] = {}
+    if shared:
+        doc['/**'] = {'ros__parameters': shared}
+    if params:
+        doc[node_name] = {'ros__parameters': params}
+    path.write_text(yaml.safe_dump(doc))
+    return path
+
+
+@pytest.fixture
+def node_process(ros_env, tmp_path):
+    """Factory: ``start(executable, params_files=(), params=None, args=(), name=None)``.
+
+    Starts ``executable`` (a console script of the venv, or an argv list) with
+    ``--ros-args --params-file ...`` and ``-p`` overrides, output to a log file. Every process is
+    stopped at teardown, also when the test fails.
+    """
+    started: list[NodeProcess] = []
+
+    def start(executable: str | list[str], params_files: Iterable[str | Path] = (),
+              params: dict[str, Any] | None = None, args: Iterable[str] = (),
+              ros_args: Iterable[str] = (), name: str | None = None,
+              env: dict[str, str] | None = None) -> NodeProcess:
+        argv = ([str(VENV_BIN / executable)] if isinstance(executable, str)
+                else list(executable))
+        label = name or Path(argv[0]).name
+        argv += list(args)
+        rargs = []
+        for f in params_files:
+            rargs += ['--params-file', str(f)]
+        if params:
+            pfile = write_params(tmp_path / f'{label}-{len(started)}-params.yaml', '/**', None,
+                                 shared=params)
+            rargs += ['--params-file', str(pfile)]
+        rargs += list(ros_args)
+        if rargs:
+            argv += ['--ros-args', *rargs]
+        log_path = tmp_path / f'{label}-{len(started)}.log'
+        with open(log_path, 'wb') as log:
+            proc = subprocess.Popen(argv, env=env or ros_env, stdout=log,
+                                    stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                    start_new_session=True, cwd=str(tmp_path))
+        _STARTED.append(proc)
+        handle = NodeProcess(label, proc, log_path)
+        started.append(handle)
+        return handle
+
+    yield start
+    for handle in reversed(started):
+        handle.stop()
+
+
+class RosClient:
+    """An rclpy node in the test process, spun in a background thread, on the test's domain."""
+
+    def __init__(self, domain_id: int) -> None:
+        import rclpy
+        from rclpy.executors import MultiThreadedExecutor
+
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context, domain_id=domain_id)
+        self.node = rclpy.create_node(f'test_client_{os.getpid()}', context=self.context)
+        self.executor = MultiThreadedExecutor(num_threads=4, context=self.context)
+        self.executor.add_node(self.node)
+        self._thread = threading.Thread(target=self._spin, daemon=True)
+        self._thread.start()
+
+    def _spin(self) -> None:
+        try:
+            self.executor.spin()
+        except Exception:  # noqa: BLE001 -- the context shut down under the spinning thread
+            pass
+
+    def call(self, client, request, timeout: float = 10.0):
+        """Call a service (waiting for it first); the response, or AssertionError."""
+        wait_for(lambda: client.service_is_ready(), timeout,
+                 what=f'service {client.srv_name}')
+        future = client.call_async(request)
+        wait_for(future.done, timeout, what=f'a response from {client.srv_name}')
+        return future.result()
+
+    def node_names(self) -> list[str]:
+        return self.node.get_node_names()
+
+    def wait_for_node(self, name: str, timeout: float = 20.0) -> None:
+        wait_for(lambda: name in self.node_names(), timeout, what=f'node {name} to appear')
+
+    def close(self) -> None:
+        import rclpy
+
+        self.executor.shutdown(timeout_sec=2.0)
+        self.node.destroy_node()
+        rclpy.try_shutdown(context=self.context)
+        self._thread.join(timeout=5.0)
+
+
+@pytest.fixture
+def ros_client(ros_env):
+    client = RosClient(int(ros_env['ROS_DOMAIN_ID']))
+    yield client
+    client.close()
+
+
+def pytest_sessionfinish(session, exitstatus):
+    """Fail the run if a process a test started is still alive (and end it)."""
+    left = [p for p in _STARTED if p.poll() is None]
+    for p in left:
+        _kill_group(p)
+    if left:
+        session.exitstatus = 1
+        sys.stderr.write(f"\nprocesses left running by tests (now killed): "
+                         f"{', '.join(str(p.pid) for p in left)}\n")
