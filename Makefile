@@ -13,7 +13,7 @@ setup:
 	@scripts/setup.sh
 
 test: setup
-	$(PY) -m pytest test -q -p no:cacheprovider
+	$(PY) -m pytest -q
 
 demo: setup
 	$(PY) -m nbv_tools.demo

@@ -135,8 +135,9 @@ def node_process(ros_env, tmp_path):
               params: dict[str, Any] | None = None, args: Iterable[str] = (),
               ros_args: Iterable[str] = (), name: str | None = None,
               env: dict[str, str] | None = None) -> NodeProcess:
-        argv = ([str(VENV_BIN / executable)] if isinstance(executable, str)
-                else list(executable))
+        argv = [executable] if isinstance(executable, str) else list(executable)
+        if '/' not in argv[0] and (VENV_BIN / argv[0]).exists():
+            argv[0] = str(VENV_BIN / argv[0])  # a console script of this venv
         label = name or Path(argv[0]).name
         argv += list(args)
         rargs = []

@@ -1,0 +1,131 @@
+"""Sending arms to target poses and telling when all have arrived, or which one did not.
+
+The arm drivers need nothing of ours: each takes a PoseStamped on ``/<arm>/target_pose`` and
+publishes where its camera is on ``/<arm>/camera_pose``; arrival follows
+:class:`~nbv_planner.arrival.ArrivalTracker`.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+import threading
+
+import numpy as np
+from geometry_msgs.msg import PoseStamped
+from rclpy.callback_groups import CallbackGroup
+from rclpy.node import Node
+from rclpy.task import Future
+
+from nbv_common.cell import CellConfig
+from nbv_common.qos import POSE_QOS, TARGET_QOS
+from nbv_mapping.convert import matrix_to_pose_msg, pose_msg_to_matrix, ConversionError
+from nbv_planner.arrival import ArrivalTracker
+
+
+@dataclass(frozen=True)
+class DispatchOutcome:
+    """How a dispatch ended: every arm arrived, or the first arm that failed and why."""
+
+    success: bool
+    message: str
+    failed_arm: str = ''
+
+
+class Dispatcher:
+    """Per-arm target publishers and camera-pose subscriptions of one node."""
+
+    CHECK_PERIOD = 0.02  # [s] how often arrival and deadlines are evaluated
+
+    def __init__(self, node: Node, cell: CellConfig, callback_group: CallbackGroup) -> None:
+        self._node = node
+        self._cell = cell
+        self._group = callback_group
+        self._lock = threading.Lock()
+        self._poses: dict[str, tuple[np.ndarray, float]] = {}
+        self._targets = {}
+        for arm in cell.arm_names:
+            self._targets[arm] = node.create_publisher(
+                PoseStamped, cell.topic('target_pose', arm), TARGET_QOS)
+            node.create_subscription(
+                PoseStamped, cell.topic('camera_pose', arm),
+                lambda msg, arm=arm: self._on_pose(arm, msg), POSE_QOS,
+                callback_group=callback_group)
+
+    def _now(self) -> float:
+        return self._node.get_clock().now().nanoseconds * 1e-9
+
+    def _on_pose(self, arm: str, msg: PoseStamped) -> None:
+        try:
+            T = pose_msg_to_matrix(msg.pose)
+        except ConversionError:
+            return  # an arm driver's bad pose is not a pose: arrival simply does not happen
+        with self._lock:
+            self._poses[arm] = (T, self._now())
+
+    def current_pose(self, arm: str) -> np.ndarray | None:
+        """The last camera pose of ``arm`` (4, 4), or None if none was received."""
+        with self._lock:
+            entry = self._poses.get(arm)
+        return None if entry is None else entry[0]
+
+    def send(self, targets: dict[str, np.ndarray], timeout: float) -> Future:
+        """Publish each arm's target; the Future resolves to a DispatchOutcome, never hangs.
+
+        Waits (within ``timeout`` [s]) for each target topic to have a subscriber before
+        publishing, since a target published to nobody is lost (keep-last 1, volatile).
+        """
+        future = Future()
+        trackers = {arm: ArrivalTracker(np.asarray(T), self._cell.position_tolerance,
+                                        self._cell.angle_tolerance, self._cell.settle_time)
+                    for arm, T in targets.items()}
+        published: set[str] = set()
+        start = self._now()
+        state = {'timer': None}
+
+        def finish(outcome: DispatchOutcome) -> None:
+            if state['timer'] is not None:
+                state['timer'].cancel()
+                self._node.destroy_timer(state['timer'])
+                state['timer'] = None
+            if not future.done():
+                future.set_result(outcome)
+
+        def check() -> None:
+            if future.done():
+                return
+            now = self._now()
+            for arm, T in targets.items():
+                if arm not in published and self._targets[arm].get_subscription_count() > 0:
+                    msg = PoseStamped()
+                    msg.header.frame_id = self._cell.world_frame
+                    msg.header.stamp = self._node.get_clock().now().to_msg()
+                    msg.pose = matrix_to_pose_msg(T)
+                    self._targets[arm].publish(msg)
+                    published.add(arm)
+            all_arrived = True
+            for arm, tracker in trackers.items():
+                with self._lock:
+                    entry = self._poses.get(arm)
+                # Only poses received after the target went out count: an arm already
+                # standing at its target must still be seen there, settled.
+                if arm in published and entry is not None and entry[1] >= start:
+                    tracker.update(entry[0], entry[1])
+                if not tracker.arrived(now):
+                    all_arrived = False
+            if all_arrived:
+                finish(DispatchOutcome(True, 'all arms arrived'))
+                return
+            if now - start > timeout:
+                for arm, tracker in trackers.items():
+                    if not tracker.arrived(now):
+                        if arm not in published:
+                            why = f'nobody subscribes to {self._cell.topic("target_pose", arm)}'
+                        else:
+                            why = tracker.describe()
+                        finish(DispatchOutcome(
+                            False, f'arm {arm} did not arrive within {timeout:g} s ({why})',
+                            arm))
+                        return
+
+        state['timer'] = self._node.create_timer(self.CHECK_PERIOD, check,
+                                                 callback_group=self._group)
+        return future

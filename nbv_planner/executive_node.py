@@ -1,0 +1,331 @@
+"""The executive: the closed reconstruction loop behind the ``/nbv/reconstruct`` action.
+
+The first view is taken where the arms stand (or at a seeded random candidate); then T - 1
+rounds of plan -> dispatch -> capture, the closed-loop greedy policy of eq. (3) of the paper:
+every plan is computed on the map that holds every view so far.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+import threading
+import time
+
+import numpy as np
+from geometry_msgs.msg import PoseArray
+from rclpy.action import ActionServer, CancelResponse, GoalResponse
+from rclpy.callback_groups import ReentrantCallbackGroup
+from rclpy.node import Node
+from rclpy.task import Future
+from sensor_msgs.msg import PointCloud2
+
+from nbv_common.cell import ParamSpec
+from nbv_common.node_main import main_with
+from nbv_common.params import load_parameters
+from nbv_common.qos import LATCHED_QOS
+from nbv_interfaces.action import Reconstruct
+from nbv_interfaces.msg import VoxelMap
+from nbv_interfaces.srv import Capture, PlanViews, SaveMap
+from nbv_mapping import convert
+from nbv_mapping.geometry import pose_distance
+from nbv_mapping.metrics import entropy, surface_coverage
+from nbv_planner.dispatch import Dispatcher
+
+CRITERIA = ('oa', 've', 'oa_legacy')
+STRATEGIES = ('joint', 'independent', 'greedy', 'random')
+
+NODE_SPECS = (
+    ParamSpec('max_views', 100, 'Largest T a goal may ask for', min=1, max=10000),
+    ParamSpec('default_views', 6, 'T when a goal asks for 0 views', min=1, max=10000),
+    ParamSpec('default_criterion', 'oa', 'Criterion when a goal gives none', choices=CRITERIA),
+    ParamSpec('default_strategy', 'joint', 'Strategy when a goal gives none',
+              choices=STRATEGIES),
+    ParamSpec('first_view', 'current', 'Where the first view is taken: where the arms stand, '
+              'or at a candidate drawn with the goal seed', choices=('current', 'random')),
+    ParamSpec('plan_timeout', 60.0, 'Wait for a plan [s]', min=0.1, max=3600.0),
+    ParamSpec('move_timeout', 20.0, 'Wait for all arms to arrive [s]', min=0.1, max=3600.0),
+    ParamSpec('capture_timeout', 10.0, 'Wait for a capture [s]', min=0.1, max=3600.0),
+    ParamSpec('map_timeout', 10.0, 'Wait for the map revision a capture reported [s]',
+              min=0.1, max=3600.0),
+    ParamSpec('save_map', True, 'Save the map through /nbv/save_map when a goal ends'),
+    ParamSpec('map_name_prefix', 'reconstruction', 'Saved maps are named PREFIX-<seconds>'),
+)
+
+
+class StepFailed(RuntimeError):
+    """One step of the loop failed; the message names the step and the arm."""
+
+
+@dataclass
+class _Latest:
+    """Latest map and reference points, guarded by one lock (written by subscriptions)."""
+
+    lock: threading.Lock = field(default_factory=threading.Lock)
+    map_msg: VoxelMap | None = None
+    reference: np.ndarray | None = None
+    candidates: dict[str, np.ndarray] = field(default_factory=dict)
+    map_waiters: list[tuple[int, Future]] = field(default_factory=list)
+
+
+class ExecutiveNode(Node):
+    """Serves ``/nbv/reconstruct``; calls ``/nbv/plan``, ``/nbv/capture``, ``/nbv/save_map``."""
+
+    def __init__(self) -> None:
+        super().__init__('executive_node')
+        self.cell, self.params = load_parameters(self, NODE_SPECS)
+        # One reentrant group: the action's execute coroutine awaits service responses and
+        # arrival futures that other callbacks of this group complete, so they must be able
+        # to run while it is suspended (a mutually exclusive group would deadlock).
+        self._group = ReentrantCallbackGroup()
+        self._latest = _Latest()
+        self._busy = threading.Lock()
+        self.dispatcher = Dispatcher(self, self.cell, self._group)
+        self._plan = self.create_client(PlanViews, '/nbv/plan', callback_group=self._group)
+        self._capture = self.create_client(Capture, '/nbv/capture', callback_group=self._group)
+        self._save = self.create_client(SaveMap, '/nbv/save_map', callback_group=self._group)
+        self.create_subscription(VoxelMap, '/nbv/map', self._on_map, LATCHED_QOS,
+                                 callback_group=self._group)
+        self.create_subscription(PointCloud2, '/reference/points', self._on_reference,
+                                 LATCHED_QOS, callback_group=self._group)
+        for arm in self.cell.arm_names:
+            self.create_subscription(
+                PoseArray, self.cell.topic('candidates', arm),
+                lambda msg, arm=arm: self._on_candidates(arm, msg), LATCHED_QOS,
+                callback_group=self._group)
+        self._server = ActionServer(
+            self, Reconstruct, '/nbv/reconstruct', execute_callback=self._execute,
+            goal_callback=self._on_goal, cancel_callback=lambda _goal: CancelResponse.ACCEPT,
+            callback_group=self._group)
+        self.get_logger().info(
+            f"executive ready for arms {', '.join(self.cell.arm_names)} on /nbv/reconstruct")
+
+    # ---- subscriptions ---------------------------------------------------------------
+    def _on_map(self, msg: VoxelMap) -> None:
+        with self._latest.lock:
+            self._latest.map_msg = msg
+            waiting = [(rev, f) for rev, f in self._latest.map_waiters if msg.revision >= rev]
+            self._latest.map_waiters = [(rev, f) for rev, f in self._latest.map_waiters
+                                        if msg.revision < rev]
+        for _rev, f in waiting:
+            if not f.done():
+                f.set_result(msg)
+
+    def _on_reference(self, msg: PointCloud2) -> None:
+        try:
+            points = convert.pointcloud2_to_points(msg)
+        except convert.ConversionError as err:
+            self.get_logger().error(f'reference points rejected: {err}')
+            return
+        with self._latest.lock:
+            self._latest.reference = points
+        self.get_logger().info(f'reference model: {len(points)} points')
+
+    def _on_candidates(self, arm: str, msg: PoseArray) -> None:
+        try:
+            poses = convert.pose_array_to_matrices(msg)
+        except convert.ConversionError as err:
+            self.get_logger().error(f'candidates of arm {arm} rejected: {err}')
+            return
+        with self._latest.lock:
+            self._latest.candidates[arm] = poses
+
+    # ---- goals -----------------------------------------------------------------------
+    def _on_goal(self, goal: Reconstruct.Goal) -> GoalResponse:
+        views = goal.views or self.params['default_views']
+        criterion = goal.criterion or self.params['default_criterion']
+        strategy = goal.strategy or self.params['default_strategy']
+        problems = []
+        if views > self.params['max_views']:
+            problems.append(f"views {views} exceeds max_views {self.params['max_views']}")
+        if criterion not in CRITERIA:
+            problems.append(f"unknown criterion '{criterion[:64]}' (known: {', '.join(CRITERIA)})")
+        if strategy not in STRATEGIES:
+            problems.append(
+                f"unknown strategy '{strategy[:64]}' (known: {', '.join(STRATEGIES)})")
+        if self._busy.locked():
+            problems.append('a reconstruction is already running')
+        if problems:
+            self.get_logger().warning(f"goal rejected: {'; '.join(problems)}")
+            return GoalResponse.REJECT
+        return GoalResponse.ACCEPT
+
+    async def _execute(self, goal_handle) -> Reconstruct.Result:
+        goal = goal_handle.request
+        views = goal.views or self.params['default_views']
+        criterion = goal.criterion or self.params['default_criterion']
+        strategy = goal.strategy or self.params['default_strategy']
+        result = Reconstruct.Result()
+        if not self._busy.acquire(blocking=False):
+            goal_handle.abort()
+            result.message = 'a reconstruction is already running'
+            return result
+        try:
+            self.get_logger().info(
+                f'reconstruct: T={views}, criterion {criterion}, strategy {strategy}, '
+                f'seed {goal.seed}')
+            done = 0
+            for view in range(1, views + 1):
+                if goal_handle.is_cancel_requested:
+                    break
+                arms, indices = await self._take_view(view, criterion, strategy, goal.seed)
+                h, c = self._metrics()
+                result.entropy.append(h)
+                result.coverage.append(c)
+                done = view
+                fb = Reconstruct.Feedback(view=view, arms=arms, pose_indices=indices,
+                                          entropy=h, coverage=c)
+                goal_handle.publish_feedback(fb)
+                self.get_logger().info(
+                    f'view {view}/{views}: poses {dict(zip(arms, indices))}, '
+                    f'entropy {h:.1f} bits, coverage {c:.3f}')
+            result.map_path = await self._save_map()
+            if goal_handle.is_cancel_requested and done < views:
+                goal_handle.canceled()
+                result.message = f'canceled after view {done} of {views}'
+                return result
+            goal_handle.succeed()
+            result.success = True
+            result.message = f'{done} views taken'
+            return result
+        except StepFailed as err:
+            self.get_logger().error(f'reconstruction failed: {err}')
+            result.message = str(err)
+            result.map_path = await self._save_map()
+            goal_handle.abort()
+            return result
+        finally:
+            self._busy.release()
+
+    # ---- one view ----------------------------------------------------------------------
+    async def _take_view(self, view: int, criterion: str, strategy: str, seed: int
+                         ) -> tuple[list[str], list[int]]:
+        arms = list(self.cell.arm_names)
+        if view == 1 and self.params['first_view'] == 'current':
+            indices = [self._nearest_candidate(arm) for arm in arms]
+        else:
+            if view == 1:
+                targets, indices = self._random_targets(arms, seed)
+            else:
+                targets, indices, arms = await self._plan_view(criterion, strategy,
+                                                               seed + view)
+            outcome = await self._await(self.dispatcher.send(targets,
+                                                             self.params['move_timeout']),
+                                        self.params['move_timeout'] + 5.0,
+                                        f'view {view}: dispatch')
+            if not outcome.success:
+                raise StepFailed(f'view {view}: dispatch: {outcome.message}')
+        await self._capture_view(view, arms)
+        return arms, indices
+
+    def _nearest_candidate(self, arm: str) -> int:
+        """Index of the candidate of ``arm`` nearest its current camera pose (-1: none known)."""
+        T = self.dispatcher.current_pose(arm)
+        with self._latest.lock:
+            poses = self._latest.candidates.get(arm)
+        if T is None:
+            raise StepFailed(f'view 1: arm {arm} publishes no camera pose on '
+                             f"{self.cell.topic('camera_pose', arm)}")
+        if poses is None or len(poses) == 0:
+            return -1 & 0xFFFFFFFF
+        dists = [pose_distance(T, P)[0] for P in poses]
+        return int(np.argmin(dists))
+
+    def _random_targets(self, arms: list[str], seed: int):
+        rng = np.random.default_rng(seed)
+        targets, indices = {}, []
+        for arm in arms:
+            with self._latest.lock:
+                poses = self._latest.candidates.get(arm)
+            if poses is None or len(poses) == 0:
+                raise StepFailed(f'view 1: arm {arm} has no candidates on '
+                                 f"{self.cell.topic('candidates', arm)}")
+            i = int(rng.integers(len(poses)))
+            targets[arm] = poses[i]
+            indices.append(i)
+        return targets, indices
+
+    async def _plan_view(self, criterion: str, strategy: str, seed: int):
+        request = PlanViews.Request(criterion=criterion, strategy=strategy, arms=[],
+                                    seed=seed & 0xFFFFFFFF)
+        response = await self._call(self._plan, request, self.params['plan_timeout'], 'plan')
+        if not response.success:
+            raise StepFailed(f'plan: {response.message}')
+        targets = {arm: convert.pose_msg_to_matrix(p.pose)
+                   for arm, p in zip(response.arms, response.poses)}
+        return targets, [int(i) for i in response.pose_indices], list(response.arms)
+
+    async def _capture_view(self, view: int, arms: list[str]) -> None:
+        timeout = self.params['capture_timeout']
+        response = await self._call(self._capture, Capture.Request(arms=arms, timeout=timeout),
+                                    timeout + 5.0, f'view {view}: capture')
+        if not response.success:
+            raise StepFailed(f'view {view}: capture: {response.message}')
+        # Metrics need the map that holds this view: wait for its revision to arrive.
+        with self._latest.lock:
+            latest = self._latest.map_msg
+            if latest is not None and latest.revision >= response.map_revision:
+                return
+            waiter = Future()
+            self._latest.map_waiters.append((response.map_revision, waiter))
+        await self._await(waiter, self.params['map_timeout'],
+                          f'view {view}: map revision {response.map_revision}')
+
+    def _metrics(self) -> tuple[float, float]:
+        with self._latest.lock:
+            msg, reference = self._latest.map_msg, self._latest.reference
+        if msg is None:
+            raise StepFailed('metrics: no map received on /nbv/map')
+        grid = convert.voxelmap_to_grid(msg)
+        h = float(entropy(grid))
+        c = -1.0 if reference is None else float(surface_coverage(grid, reference))
+        return h, c
+
+    async def _save_map(self) -> str:
+        if not self.params['save_map']:
+            return ''
+        name = f"{self.params['map_name_prefix']}-{int(time.time())}"
+        try:
+            response = await self._call(self._save, SaveMap.Request(name=name), 30.0, 'save map')
+        except StepFailed as err:
+            self.get_logger().warning(str(err))
+            return ''
+        if not response.success:
+            self.get_logger().warning(f'map not saved: {response.message}')
+            return ''
+        return response.path
+
+    # ---- waiting without blocking the executor --------------------------------------------
+    async def _call(self, client, request, timeout: float, step: str):
+        if not client.service_is_ready():
+            ready = Future()
+            poll = self.create_timer(0.05, lambda: client.service_is_ready() and not ready.done()
+                                     and ready.set_result(True), callback_group=self._group)
+            try:
+                await self._await(ready, timeout, f'{step}: service {client.srv_name}')
+            finally:
+                self.destroy_timer(poll)
+        return await self._await(client.call_async(request), timeout, step)
+
+    async def _await(self, future: Future, timeout: float, step: str):
+        """Await ``future`` for at most ``timeout`` [s]; StepFailed naming ``step`` after that."""
+        if not future.done():
+            gate = Future()
+
+            def open_gate(_f=None) -> None:
+                if not gate.done():
+                    gate.set_result(None)
+
+            future.add_done_callback(open_gate)
+            timer = self.create_timer(timeout, open_gate, callback_group=self._group)
+            try:
+                await gate
+            finally:
+                timer.cancel()
+                self.destroy_timer(timer)
+        if not future.done():
+            future.cancel()
+            raise StepFailed(f'{step}: no answer within {timeout:g} s')
+        return future.result()
+
+
+def main() -> None:
+    main_with(ExecutiveNode)

@@ -1,0 +1,60 @@
+"""`make demo`: the whole graph on the bundled scene bag, one reconstruction, outputs kept.
+
+Starts `nbv launch` on config/cell.yaml (mapping, planner, executive and the bag-backed
+stand-in) on a private ROS domain confined to this machine, runs `nbv reconstruct` with T = 6,
+joint planning and the occlusion-aware criterion, leaves its outputs in out/demo/ and stops
+the graph.
+"""
+from __future__ import annotations
+
+import os
+from pathlib import Path
+import random
+import signal
+import subprocess
+import sys
+import time
+
+REPO = Path(__file__).resolve().parent.parent
+
+
+def main() -> int:
+    bin_dir = Path(sys.executable).parent
+    env = dict(os.environ)
+    env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    env.setdefault('ROS_DOMAIN_ID', str(random.SystemRandom().randint(1, 100)))
+    env['PYTHONUNBUFFERED'] = '1'
+    out = REPO / 'out' / 'demo'
+    out.mkdir(parents=True, exist_ok=True)
+    config = REPO / 'config' / 'cell.yaml'
+    print(f"[demo] graph on {config.relative_to(REPO)}, ROS_DOMAIN_ID={env['ROS_DOMAIN_ID']}, "
+          'discovery LOCALHOST', flush=True)
+    log = open(out / 'graph.log', 'w')
+    graph = subprocess.Popen([str(bin_dir / 'nbv'), 'launch', str(config)], env=env,
+                             stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+    started = time.monotonic()
+    try:
+        status = subprocess.call(
+            [str(bin_dir / 'nbv'), 'reconstruct', '--views', '6', '--criterion', 'oa',
+             '--strategy', 'joint', '--seed', '1', '--out', str(out), '--config', str(config),
+             '--server-timeout', '90', '--timeout', '300'], env=env)
+    finally:
+        if graph.poll() is None:
+            graph.send_signal(signal.SIGINT)
+            try:
+                graph.wait(timeout=15)
+            except subprocess.TimeoutExpired:
+                os.killpg(graph.pid, signal.SIGKILL)
+                graph.wait()
+        log.close()
+    print(f'[demo] finished in {time.monotonic() - started:.0f} s with status {status}; graph '
+          f'log: {(out / "graph.log").relative_to(REPO)}', flush=True)
+    if status == 0:
+        print(f'[demo] look at {(out / "map.png").relative_to(REPO)} and '
+              f'{(out / "curves.png").relative_to(REPO)}; numbers in '
+              f'{(out / "metrics.csv").relative_to(REPO)}', flush=True)
+    return status
+
+
+if __name__ == '__main__':
+    sys.exit(main())

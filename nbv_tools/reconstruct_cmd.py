@@ -1,0 +1,188 @@
+"""`nbv reconstruct`: send a Reconstruct goal, show progress, write the results.
+
+Writes into ``--out``: ``map.npz`` (the final map, loadable with nbv_mapping.mapfile),
+``map.ply`` (occupied voxels), ``metrics.csv`` (per view), ``curves.png`` (entropy and
+coverage against views) and ``map.png`` (occupied voxels coloured by height, with the visited
+camera poses).
+"""
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+import sys
+import threading
+import time
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        'reconstruct', help='run the closed reconstruction loop (the /nbv/reconstruct action)',
+        description='Send a Reconstruct goal to the executive of a running graph, show a '
+        'progress bar with entropy and coverage per view, print a summary table and write the '
+        'map, metrics.csv, curves.png and map.png into the output folder.')
+    p.add_argument('--views', type=int, default=6, help='T, including the first view')
+    p.add_argument('--criterion', default='oa', help='oa, ve or oa_legacy')
+    p.add_argument('--strategy', default='joint', help='joint, independent, greedy or random')
+    p.add_argument('--seed', type=int, default=0)
+    p.add_argument('--out', default='out/reconstruct', help='output folder')
+    p.add_argument('--config', default=None, help='cell config (arms and topics); default: '
+                   'config/cell.yaml')
+    p.add_argument('--timeout', type=float, default=600.0,
+                   help='give up after this many seconds [s]')
+    p.add_argument('--server-timeout', type=float, default=30.0,
+                   help='wait this long for the action server [s]')
+    p.set_defaults(func=run)
+
+
+def _bar(done: int, total: int, width: int = 24) -> str:
+    filled = int(round(width * done / max(total, 1)))
+    return '[' + '#' * filled + '-' * (width - filled) + ']'
+
+
+def run(args) -> int:
+    import rclpy
+    from geometry_msgs.msg import PoseArray
+    from rclpy.action import ActionClient
+    from rclpy.executors import MultiThreadedExecutor
+
+    from nbv_common.cell import CellConfig, ParameterError, default_config_path
+    from nbv_common.qos import LATCHED_QOS
+    from nbv_interfaces.action import Reconstruct
+    from nbv_interfaces.msg import VoxelMap
+    from nbv_mapping import convert, mapfile
+    from nbv_tools.figures import plot_curves, plot_reconstruction
+
+    try:
+        cell = CellConfig.from_yaml(args.config or default_config_path())
+    except ParameterError as err:
+        print(f'nbv reconstruct: {err}')
+        return 2
+    if args.views < 1:
+        print('nbv reconstruct: --views must be at least 1')
+        return 2
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+
+    rclpy.init()
+    node = rclpy.create_node('nbv_reconstruct_client')
+    latest: dict = {'map': None, 'candidates': {}}
+    lock = threading.Lock()
+
+    def on_map(msg):
+        with lock:
+            latest['map'] = msg
+
+    node.create_subscription(VoxelMap, '/nbv/map', on_map, LATCHED_QOS)
+    for arm in cell.arm_names:
+        def on_candidates(msg, arm=arm):
+            with lock:
+                latest['candidates'][arm] = convert.pose_array_to_matrices(msg)
+        node.create_subscription(PoseArray, cell.topic('candidates', arm), on_candidates,
+                                 LATCHED_QOS)
+    client = ActionClient(node, Reconstruct, '/nbv/reconstruct')
+    executor = MultiThreadedExecutor(num_threads=2)
+    executor.add_node(node)
+    spinner = threading.Thread(target=executor.spin, daemon=True)
+    spinner.start()
+    rows: list[dict] = []
+    status = 1
+    try:
+        if not client.wait_for_server(timeout_sec=args.server_timeout):
+            print(f'nbv reconstruct: no action server on /nbv/reconstruct after '
+                  f'{args.server_timeout:g} s (is the graph running? `nbv launch`)')
+            return 1
+
+        def on_feedback(fb_msg):
+            fb = fb_msg.feedback
+            rows.append({'view': fb.view, 'entropy': fb.entropy, 'coverage': fb.coverage,
+                         **{f'pose_{a}': int(i) for a, i in zip(fb.arms, fb.pose_indices)}})
+            cov = 'n/a' if fb.coverage < 0 else f'{fb.coverage * 100:5.1f} %'
+            print(f'{_bar(fb.view, args.views)} view {fb.view}/{args.views}  entropy '
+                  f'{fb.entropy:10.1f} bits  coverage {cov}  poses '
+                  + ' '.join(f'{a}:{i}' for a, i in zip(fb.arms, fb.pose_indices)), flush=True)
+
+        goal = Reconstruct.Goal(views=args.views, criterion=args.criterion,
+                                strategy=args.strategy, seed=args.seed)
+        started = time.monotonic()
+        send = client.send_goal_async(goal, feedback_callback=on_feedback)
+        if not _wait(send, args.timeout):
+            print('nbv reconstruct: the goal was not answered')
+            return 1
+        handle = send.result()
+        if not handle.accepted:
+            print('nbv reconstruct: the goal was rejected (see the executive\'s log: views over '
+                  'max_views, an unknown criterion or strategy, or a reconstruction already '
+                  'running)')
+            return 1
+        result_future = handle.get_result_async()
+        if not _wait(result_future, args.timeout):
+            handle.cancel_goal_async()
+            print(f'nbv reconstruct: no result after {args.timeout:g} s; canceled')
+            return 1
+        result = result_future.result().result
+        elapsed = time.monotonic() - started
+        # The final map: wait briefly for the revision that holds the last view.
+        deadline = time.monotonic() + 5.0
+        while time.monotonic() < deadline:
+            with lock:
+                if latest['map'] is not None:
+                    break
+            time.sleep(0.05)
+        _write_outputs(out, rows, result, latest, lock, cell, args, convert, mapfile,
+                       plot_curves, plot_reconstruction)
+        _summary(rows, result, elapsed, out)
+        status = 0 if result.success else 1
+    finally:
+        executor.shutdown(timeout_sec=2.0)
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return status
+
+
+def _wait(future, timeout: float) -> bool:
+    deadline = time.monotonic() + timeout
+    while not future.done() and time.monotonic() < deadline:
+        time.sleep(0.02)
+    return future.done()
+
+
+def _write_outputs(out, rows, result, latest, lock, cell, args, convert, mapfile, plot_curves,
+                   plot_reconstruction) -> None:
+    arms = list(cell.arm_names)
+    with open(out / 'metrics.csv', 'w', newline='') as f:
+        writer = csv.writer(f)
+        writer.writerow(['view', 'entropy_bits', 'coverage'] + [f'pose_{a}' for a in arms])
+        for r in rows:
+            writer.writerow([r['view'], f"{r['entropy']:.3f}", f"{r['coverage']:.5f}"]
+                            + [r.get(f'pose_{a}', '') for a in arms])
+    title = (f'{args.strategy} {args.criterion.upper()}, T = {args.views}, seed {args.seed}')
+    if rows:
+        plot_curves([r['entropy'] for r in rows], [r['coverage'] for r in rows],
+                    out / 'curves.png', title=title)
+    with lock:
+        msg, candidates = latest['map'], dict(latest['candidates'])
+    if msg is None:
+        print('nbv reconstruct: no map was received on /nbv/map; map files not written')
+        return
+    grid = convert.voxelmap_to_grid(msg)
+    mapfile.save_map(grid, out / 'map.npz')
+    mapfile.write_occupied_ply(grid, out / 'map.ply')
+    visited = {a: [candidates[a][r[f'pose_{a}']] for r in rows
+                   if a in candidates and 0 <= r.get(f'pose_{a}', -1) < len(candidates[a])]
+               for a in arms}
+    plot_reconstruction(grid, visited, out / 'map.png', title=f'reconstruction after '
+                        f'{len(rows)} views ({title})')
+
+
+def _summary(rows, result, elapsed: float, out: Path) -> None:
+    print()
+    print(f"{'view':>4}  {'entropy [bits]':>15}  {'coverage':>9}")
+    for r in rows:
+        cov = '      n/a' if r['coverage'] < 0 else f"{r['coverage'] * 100:8.1f}%"
+        print(f"{r['view']:>4}  {r['entropy']:15.1f}  {cov}")
+    verdict = 'succeeded' if result.success else 'FAILED'
+    print(f'\nreconstruction {verdict}: {result.message} ({elapsed:.1f} s)')
+    if result.map_path:
+        print(f'map saved by the mapping node: {result.map_path}')
+    print(f'outputs in {out}/: metrics.csv curves.png map.png map.npz map.ply')
+    sys.stdout.flush()
