@@ -1,0 +1,179 @@
+"""``cell_standin``: a scene bag standing in for the arms and their depth cameras.
+
+Publishes, per arm of the cell (topics from the cell config):
+- ``/<arm>/candidates`` (latched) and ``/reference/points`` (latched), from the bag;
+- ``/<arm>/camera_pose`` at ``pose_rate``: the recorded pose the arm stands at, or, while it
+  travels, the interpolated pose on its way (never the old pose as if it were still there);
+- while standing, the recorded depth image and camera_info of that pose at ``camera_rate``
+  (cycling the pose's recorded frames), each stamped now and with a camera_pose of exactly
+  the same stamp, so the mapping node pairs every frame with the pose it was taken at.
+No depth frames are published while an arm travels.
+
+On ``/<arm>/target_pose`` (PoseStamped in ``world``) the arm travels to the recorded pose
+within the cell's arrival tolerance of the target, taking ``travel_time``; if no recorded pose
+is that close it stays and logs an error naming the target.
+
+Messages are the scene bag's CDR bytes (``nbv_scene.scenebag.BagMessages``), published raw
+with fresh stamps, so serving a frame costs no message conversion.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from geometry_msgs.msg import PoseArray, PoseStamped
+from rclpy.node import Node
+from sensor_msgs.msg import CameraInfo, Image, PointCloud2
+
+from nbv_common.cell import ParameterError, ParamSpec, TypedListSpec
+from nbv_common.node_main import main_with
+from nbv_common.params import load_parameters
+from nbv_common.qos import LATCHED_QOS, POSE_QOS, SENSOR_QOS, TARGET_QOS
+from nbv_scene.standin import ArmStandin, Refusal
+
+REFERENCE_TOPIC = '/reference/points'
+
+NODE_SPECS = (
+    ParamSpec('bag', '', 'Scene bag to serve (empty = the bundled bags/scene1)'),
+    ParamSpec('pose_rate', 30.0, 'camera_pose publication rate [Hz]', min=0.5, max=500.0),
+    ParamSpec('camera_rate', 30.0, 'Depth frame rate while standing [Hz] (at most pose_rate)',
+              min=0.1, max=500.0),
+    ParamSpec('travel_time', 1.0, 'Time an arm takes to reach a commanded pose [s]', min=0.0,
+              max=600.0),
+    TypedListSpec('start_poses', [], 'Start candidate index per arm, in the order of arms '
+                  '(-1 or missing = drawn with seed)', element='int'),
+    ParamSpec('seed', 0, 'Seed of the start poses that are drawn', min=0, max=2 ** 31 - 1),
+)
+
+
+class CellStandin(Node):
+    """Serves a scene bag as the cell's arms and cameras (see the module docstring)."""
+
+    def __init__(self) -> None:
+        super().__init__('cell_standin')
+        self.cell, self.params = load_parameters(self, NODE_SPECS)
+        p = self.params
+        if p['camera_rate'] > p['pose_rate']:
+            raise ParameterError(
+                f"parameter 'camera_rate': value {p['camera_rate']} is not allowed; allowed: "
+                f"at most 'pose_rate' ({p['pose_rate']}), as frames go out on pose ticks")
+        from nbv_scene.bagfiles import RecordingError
+        from nbv_scene.scenebag import BagMessages, bundled_bag_path, load_scene_bag
+
+        path = p['bag'] or str(bundled_bag_path())
+        try:
+            bag = load_scene_bag(path, self.cell.position_tolerance, self.cell.angle_tolerance)
+        except (OSError, ValueError, RecordingError) as err:
+            raise ParameterError(f"parameter 'bag': cannot serve {path!r}: {err}") from err
+        missing = [a for a in self.cell.arm_names if a not in bag.arms]
+        if missing:
+            raise ParameterError(f"parameter 'bag': {path} has no recording of arm(s) "
+                                 f"{', '.join(missing)}; it has {', '.join(bag.arms)}")
+        self._msgs = BagMessages()
+        rng = np.random.default_rng(p['seed'])
+        starts = list(p['start_poses'])
+        self._arms: dict[str, _ServedArm] = {}
+        for i, name in enumerate(self.cell.arm_names):
+            rec = bag.arms[name]
+            k = len(rec.candidates)
+            drawn = int(rng.integers(k))   # drawn for every arm, so seeds stay comparable
+            start = starts[i] if i < len(starts) and starts[i] >= 0 else drawn
+            if start >= k:
+                raise ParameterError(f"parameter 'start_poses': index {start} for arm {name} "
+                                     f'is not allowed; allowed: -1 or 0..{k - 1}')
+            self._arms[name] = _ServedArm(self, name, rec, start, self._msgs)
+        self._latched = [
+            self._publish_latched(REFERENCE_TOPIC, PointCloud2,
+                                  self._msgs.point_cloud(self._now_ns(), bag.reference))]
+        for name, arm in self._arms.items():
+            self._latched.append(self._publish_latched(
+                self.cell.topic('candidates', name), PoseArray,
+                self._msgs.pose_array(self._now_ns(), arm.rec.candidates)))
+        self._frame_period = 1.0 / p['camera_rate']
+        self._timer = self.create_timer(1.0 / p['pose_rate'], self._tick)
+        starts_text = ', '.join(f'{n} at pose {a.motion.index}' for n, a in self._arms.items())
+        self.get_logger().info(f'serving {path}: {starts_text}')
+
+    def _now_ns(self) -> int:
+        return self.get_clock().now().nanoseconds
+
+    def _publish_latched(self, topic: str, msg_type, data: bytes):
+        pub = self.create_publisher(msg_type, topic, LATCHED_QOS)
+        pub.publish(data)
+        return pub
+
+    def _tick(self) -> None:
+        stamp = self._now_ns()
+        now = stamp * 1e-9
+        for arm in self._arms.values():
+            arm.tick(stamp, now, self._frame_period)
+
+
+class _ServedArm:
+    """Publishers, recorded frames and motion of one arm."""
+
+    def __init__(self, node: CellStandin, name: str, rec, start: int, msgs) -> None:
+        cell = node.cell
+        self.node, self.name, self.rec, self.msgs = node, name, rec, msgs
+        self.frame_id = cell.arm(name).camera_frame
+        self.motion = ArmStandin(rec.candidates, start, node.params['travel_time'],
+                                 cell.position_tolerance, cell.angle_tolerance)
+        self.pose_pub = node.create_publisher(PoseStamped, cell.topic('camera_pose', name),
+                                              POSE_QOS)
+        self.depth_pub = node.create_publisher(Image, cell.topic('depth_image', name),
+                                               SENSOR_QOS)
+        self.info_pub = node.create_publisher(CameraInfo, cell.topic('camera_info', name),
+                                              SENSOR_QOS)
+        # Serialized once; each publication only rewrites the stamp.
+        self.frames = [[bytearray(msgs.image(0, self.frame_id, f)) for f in pf.frames]
+                       for pf in rec.poses]
+        self.info = bytearray(msgs.camera_info(0, self.frame_id, rec.intrinsics))
+        self.cursor = 0
+        self.next_frame = 0.0
+        self.target_sub = node.create_subscription(
+            PoseStamped, cell.topic('target_pose', name), self._on_target, TARGET_QOS,
+            raw=True)
+
+    def _on_target(self, data: bytes) -> None:
+        _, frame_id, T = self.msgs.parse_pose_stamped(data)
+        world = self.node.cell.world_frame
+        position = ', '.join(f'{v:.4f}' for v in T[:3, 3])
+        if frame_id and frame_id != world:
+            self.node.get_logger().error(
+                f'{self.name}: target at ({position}) is in frame {frame_id!r}, not {world!r}: '
+                'staying where it is')
+            return
+        now = self.node.get_clock().now().nanoseconds * 1e-9
+        before = self.motion.index
+        found = self.motion.command(T, now)
+        if isinstance(found, Refusal):
+            self.node.get_logger().error(
+                f'{self.name}: no recorded pose within tolerance of the target at '
+                f'({position}); the nearest, pose {found.nearest}, is {found.distance * 1000:.1f}'
+                f' mm and {math.degrees(found.angle):.2f} deg away: staying at pose {before}')
+            return
+        if found != before:
+            self.cursor = 0
+            self.node.get_logger().info(f'{self.name}: moving from pose {before} to {found}')
+
+    def tick(self, stamp: int, now: float, frame_period: float) -> None:
+        from nbv_scene.scenebag import restamp
+
+        moving = self.motion.moving(now)
+        self.pose_pub.publish(self.msgs.pose_stamped(stamp, self.motion.pose(now)))
+        if moving:
+            self.next_frame = now
+            return
+        if now + 1e-4 < self.next_frame:
+            return
+        # Keep the frame rate on average; after a stall, restart the schedule from now.
+        self.next_frame = max(self.next_frame + frame_period, now + 0.5 * frame_period)
+        frames = self.frames[self.motion.index]
+        frame = frames[self.cursor % len(frames)]
+        self.cursor += 1
+        self.info_pub.publish(bytes(restamp(self.info, stamp)))
+        self.depth_pub.publish(bytes(restamp(frame, stamp)))
+
+
+def main() -> None:
+    main_with(CellStandin)

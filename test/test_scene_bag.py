@@ -1,0 +1,199 @@
+"""Scene bags: writing, reading back exactly, the bundled bag, the cache and `nbv make-scenes`."""
+import math
+from pathlib import Path
+import subprocess
+
+import numpy as np
+import pytest
+import yaml
+
+from conftest import VENV_BIN
+from nbv_common.cell import CellConfig, default_config_path, flatten, resolve_values
+from nbv_mapping.camera import CameraIntrinsics
+from nbv_mapping.geometry import pose_distance
+from nbv_scene.bagfiles import Recording
+from nbv_scene.scenebag import (BagMessages, SceneBagRequest, _image_mm, bundled_bag_path,
+                                depth_to_mm, load_scene_bag, mm_to_depth, restamp,
+                                scene_bag_path, write_scene_bag)
+from nbv_scene.scenes import PlacedObject, Scene, candidate_poses, render_depth
+
+SMALL = CameraIntrinsics.from_fov(96, 64, 87.0, 58.0)
+SMALL_CELL = {'camera.width': 96, 'camera.height': 64, 'camera.fx': SMALL.fx,
+              'camera.fy': SMALL.fy, 'camera.cx': SMALL.cx, 'camera.cy': SMALL.cy,
+              'candidates.count': 3}
+
+
+def _small_cell() -> CellConfig:
+    """The default cell with a small camera and 3 candidates per arm (fast to render)."""
+    doc = yaml.safe_load(default_config_path().read_text())
+    values = flatten(doc['/**']['ros__parameters'])
+    return CellConfig.from_values(resolve_values({**values, **SMALL_CELL}))
+
+
+def _scene() -> Scene:
+    return Scene('two', (PlacedObject('cracker_box', 0.0, 0.0, 90.0),
+                         PlacedObject('mug', 0.15, 0.12)))
+
+
+def _candidates():
+    return {'left': candidate_poses((0, 0.75, 0), 0.85, 2, seed=1, min_reach=0.5),
+            'right': candidate_poses((0, -0.75, 0), 0.85, 3, seed=2, min_reach=0.5)}
+
+
+def test_depth_mm_conversion_is_exact_and_keeps_no_return():
+    d = np.array([[0.0, 0.2804, np.nan], [np.inf, 1.0, 70.0]], dtype=np.float32)
+    mm = depth_to_mm(d)
+    np.testing.assert_array_equal(mm, [[0, 280, 0], [0, 1000, 65535]])
+    np.testing.assert_array_equal(mm_to_depth(mm)[0, 1], np.float32(0.28))
+
+
+def test_image_messages_round_trip_bit_exact_and_restamp_in_place():
+    msgs = BagMessages()
+    frame = np.random.default_rng(0).integers(0, 65535, (5, 7), dtype=np.uint16)
+    data = bytearray(msgs.image(1_500_000_000_123, 'cam', frame))
+    msg = msgs.ts.deserialize_cdr(bytes(data), 'sensor_msgs/msg/Image')
+    assert (msg.encoding, msg.width, msg.height, msg.step) == ('16UC1', 7, 5, 14)
+    np.testing.assert_array_equal(_image_mm(msg), frame)
+    restamp(data, 42 * 10 ** 9 + 7)
+    msg = msgs.ts.deserialize_cdr(bytes(data), 'sensor_msgs/msg/Image')
+    assert (msg.header.stamp.sec, msg.header.stamp.nanosec) == (42, 7)
+    assert msg.header.frame_id == 'cam'
+    np.testing.assert_array_equal(_image_mm(msg), frame)
+
+
+def test_scene_bag_round_trip(tmp_path):
+    scene, cands = _scene(), _candidates()
+    summary = write_scene_bag(tmp_path / 'bag', scene, cands, SMALL, frames_per_pose=2, seed=4)
+    assert summary.frames == (2 + 3) * 2
+    assert (tmp_path / 'bag' / 'metadata.yaml').exists()
+    assert (tmp_path / 'bag' / 'bag.mcap').exists()
+    bag = load_scene_bag(tmp_path / 'bag')
+    assert set(bag.arms) == {'left', 'right'}
+    for arm, poses in cands.items():
+        rec = bag.arms[arm]
+        assert rec.frame_id == f'{arm}_camera_depth_optical_frame'
+        assert rec.intrinsics == SMALL
+        np.testing.assert_allclose(rec.candidates, poses, atol=1e-12)
+        assert len(rec.poses) == len(poses)
+        for k, pf in enumerate(rec.poses):
+            assert len(pf.frames) == 2 and pf.frames[0].dtype == np.uint16
+            assert pf.frames[0].shape == (SMALL.height, SMALL.width)
+            d, a = pose_distance(pf.pose, poses[k])
+            assert d < 1e-12 and a < 1e-7
+            assert pf.stamps[1] - pf.stamps[0] == pytest.approx(1e9 / 30, abs=1)
+            # The frames are noisy renders of this very pose: compare with the ideal render.
+            ideal = render_depth(scene, SMALL, poses[k], noise=False)
+            got = pf.depth(0)
+            both = (got > 0) & (ideal > 0)
+            assert both.sum() > 0.5 * (ideal > 0).sum()
+            sigma = ideal[both] ** 2 * 0.08 / (SMALL.fx * 0.05)
+            assert np.median(np.abs(got[both] - ideal[both]) / (sigma + 5e-4)) < 1.5
+            assert not np.array_equal(pf.frames[0], pf.frames[1])     # fresh noise per frame
+    assert bag.reference.dtype == np.float32 and len(bag.reference) == summary.reference_points
+    assert bag.info['nbv.seed'] == '4' and bag.info['nbv.scene'] == 'two'
+    assert float(bag.info['nbv.iou']) == pytest.approx(summary.overlap.iou, abs=1e-4)
+
+    # Same seed: the same frames; another seed: other noise.
+    again = load_scene_bag(write_scene_bag(tmp_path / 'again', scene, cands, SMALL,
+                                           frames_per_pose=2, seed=4).path)
+    other = load_scene_bag(write_scene_bag(tmp_path / 'other', scene, cands, SMALL,
+                                           frames_per_pose=2, seed=5).path)
+    np.testing.assert_array_equal(again.arms['left'].poses[1].frames[1],
+                                  bag.arms['left'].poses[1].frames[1])
+    np.testing.assert_array_equal(again.reference, bag.reference)
+    assert not np.array_equal(other.arms['left'].poses[1].frames[1],
+                              bag.arms['left'].poses[1].frames[1])
+
+
+def test_scene_bag_is_chunk_compressed_mcap_with_qos_and_types(tmp_path):
+    write_scene_bag(tmp_path / 'bag', _scene(), _candidates(), SMALL)
+    meta = yaml.safe_load((tmp_path / 'bag' / 'metadata.yaml').read_text())
+    info = meta['rosbag2_bagfile_information']
+    assert info['storage_identifier'] == 'mcap' and info['compression_mode'] == ''
+    from mcap.reader import make_reader
+
+    with open(tmp_path / 'bag' / 'bag.mcap', 'rb') as f:
+        summary = make_reader(f).get_summary()
+    assert {c.compression for c in summary.chunk_indexes} == {'zstd'}
+    with Recording(tmp_path / 'bag') as rec:
+        topics = rec.topics
+    assert topics['/left/camera/depth/image_rect_raw'].msgtype == 'sensor_msgs/msg/Image'
+    assert topics['/left/candidates'].offered[0].transient_local
+    assert not topics['/right/camera/depth/image_rect_raw'].offered[0].reliable
+    assert topics['/reference/points'].count == 1 and topics['/right/candidates'].count == 1
+
+
+def test_pose_error_disturbs_the_render_but_not_the_recorded_pose(tmp_path):
+    scene, cands = _scene(), _candidates()
+    exact = load_scene_bag(write_scene_bag(tmp_path / 'a', scene, cands, SMALL, seed=1).path)
+    moved = load_scene_bag(write_scene_bag(tmp_path / 'b', scene, cands, SMALL, seed=1,
+                                           pose_error_mm=20.0, pose_error_deg=2.0).path)
+    for k in range(2):
+        np.testing.assert_array_equal(moved.arms['left'].poses[k].pose,
+                                      exact.arms['left'].poses[k].pose)
+    a = exact.arms['left'].poses[0].depth(0)
+    b = moved.arms['left'].poses[0].depth(0)
+    both = (a > 0) & (b > 0)
+    assert np.median(np.abs(a[both] - b[both])) > 0.004       # far above the ~1 mm noise
+
+
+def test_load_refuses_a_bag_that_is_no_scene_bag():
+    with pytest.raises(ValueError, match='not a scene bag'):
+        load_scene_bag(Path(__file__).resolve().parents[2] / 'shared' / 'realbags' /
+                       'rosbag2_talker_mcap')
+
+
+def test_bundled_bag_holds_both_arms_at_every_candidate():
+    path = bundled_bag_path()
+    total = sum(f.stat().st_size for f in path.parent.rglob('*') if f.is_file())
+    assert total < 25e6
+    bag = load_scene_bag(path)
+    assert set(bag.arms) == {'left', 'right'}
+    for rec in bag.arms.values():
+        assert rec.candidates.shape == (10, 4, 4)
+        assert all(len(p.frames) >= 1 for p in rec.poses)
+        assert rec.poses[0].frames[0].shape == (480, 848)
+    assert len(bag.reference) > 1000
+
+
+def test_scene_bag_path_generates_once_then_reuses_the_cache(tmp_path):
+    cell = _small_cell()
+    path = scene_bag_path(8, cache_dir=tmp_path, cell=cell)
+    mtime = (path / 'metadata.yaml').stat().st_mtime_ns
+    assert path.parent == tmp_path and path.name.startswith('scene8_f1_s0_')
+    assert scene_bag_path(8, cache_dir=tmp_path, cell=cell) == path
+    assert (path / 'metadata.yaml').stat().st_mtime_ns == mtime
+    other = scene_bag_path(8, cache_dir=tmp_path, cell=cell, seed=1)
+    assert other != path
+    assert [p.name for p in tmp_path.iterdir() if p.name.startswith('.')] == []
+    bag = load_scene_bag(path)
+    assert bag.info['nbv.scene_number'] == '8'
+    assert bag.arms['left'].candidates.shape == (3, 4, 4)
+    assert SceneBagRequest(8).key(cell) == path.name
+
+
+def test_make_scenes_writes_bags_and_prints_iou(tmp_path):
+    doc = yaml.safe_load(default_config_path().read_text())
+    doc['/**']['ros__parameters']['camera'].update(
+        {k.split('.')[1]: v for k, v in SMALL_CELL.items() if k.startswith('camera.')})
+    doc['/**']['ros__parameters']['candidates']['count'] = 3
+    config = tmp_path / 'cell.yaml'
+    config.write_text(yaml.safe_dump(doc))
+    out = subprocess.run([str(VENV_BIN / 'nbv'), 'make-scenes', '--scenes', '7,8', '--out',
+                          str(tmp_path / 'out'), '--config', str(config), '--frames-per-pose',
+                          '2'], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stdout + out.stderr
+    lines = [ln.split() for ln in out.stdout.splitlines()[1:]]
+    assert [ln[0] for ln in lines] == ['7', '8']
+    for ln in lines:
+        assert 0.0 < float(ln[1]) < 1.0 and int(ln[3]) == 2 * 2 * 3
+    bag = load_scene_bag(tmp_path / 'out' / 'scene8')
+    assert float(bag.info['nbv.iou']) == pytest.approx(float(lines[1][1]), abs=5e-4)
+    again = subprocess.run([str(VENV_BIN / 'nbv'), 'make-scenes', '--scenes', '8', '--out',
+                            str(tmp_path / 'out'), '--config', str(config)],
+                           capture_output=True, text=True, timeout=120)
+    assert again.returncode == 2 and 'exists' in again.stdout
+    bad = subprocess.run([str(VENV_BIN / 'nbv'), 'make-scenes', '--scenes', '9'],
+                         capture_output=True, text=True, timeout=60)
+    assert bad.returncode == 2 and '1..8' in bad.stderr
+    assert math.isfinite(float(lines[0][1]))

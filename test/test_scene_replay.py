@@ -1,0 +1,209 @@
+"""`nbv replay`: every real rosbag2 layout plays over DDS, on time, and damage is reported."""
+from pathlib import Path
+import signal
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from conftest import wait_for
+from nbv_scene.bagfiles import Recording
+from nbv_scene.replay import message_class
+
+pytestmark = pytest.mark.timeout(120)
+
+REALBAGS = Path(__file__).resolve().parent.parent.parent / 'shared' / 'realbags'
+
+
+class Counter:
+    """Raw subscriptions on topics; arrival times (monotonic) per topic."""
+
+    def __init__(self, client, topics: dict[str, str]) -> None:
+        from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+        qos = QoSProfile(depth=10000, history=HistoryPolicy.KEEP_LAST,
+                         reliability=ReliabilityPolicy.RELIABLE)
+        self.lock = threading.Lock()
+        self.arrivals: dict[str, list[float]] = {t: [] for t in topics}
+        self.data: dict[str, list[bytes]] = {t: [] for t in topics}
+        self.subs = []
+        for topic, msgtype in topics.items():
+            cls = message_class(msgtype)
+            if cls is None:
+                continue
+            self.subs.append(client.node.create_subscription(
+                cls, topic, lambda data, t=topic: self._got(t, data), qos, raw=True))
+
+    def _got(self, topic: str, data: bytes) -> None:
+        now = time.monotonic()
+        with self.lock:
+            self.arrivals[topic].append(now)
+            self.data[topic].append(data)
+
+    def count(self, topic: str) -> int:
+        with self.lock:
+            return len(self.arrivals[topic])
+
+
+def _replay(node_process, bag, *args, name='replay'):
+    return node_process(['nbv', 'replay', str(bag), '--wait-for-subscribers', '10', *args],
+                        name=name)
+
+
+def _write_bag(path: Path, topics: dict[str, list[tuple[int, bytes]]], msgdefs=None):
+    """A rosbag2 MCAP folder: per topic (type in msgdefs or String), (stamp ns, CDR bytes)."""
+    from rosbags.rosbag2 import Writer
+    from rosbags.rosbag2.enums import StoragePlugin
+    from rosbags.typesys import Stores, get_typestore
+
+    ts = get_typestore(Stores.ROS2_JAZZY)
+    writer = Writer(path, version=9, storage_plugin=StoragePlugin.MCAP)
+    writer.open()
+    conns = {}
+    for topic in topics:
+        msgtype = (msgdefs or {}).get(topic, 'std_msgs/msg/String')
+        if msgtype == 'std_msgs/msg/String':
+            conns[topic] = writer.add_connection(topic, msgtype, typestore=ts)
+        else:  # a type nobody has installed: give its definition by hand
+            conns[topic] = writer.add_connection(topic, msgtype, msgdef='string data',
+                                                 rihs01='RIHS01_' + '0' * 64)
+    for stamp, topic, data in sorted((s, t, d) for t, msgs in topics.items() for s, d in msgs):
+        writer.write(conns[topic], stamp, data)
+    writer.close()
+    return path
+
+
+def _strings(count: int, rate: float, t0: int = 1_700_000_000 * 10 ** 9, size: int = 8,
+             seed: int = 0) -> list[tuple[int, bytes]]:
+    from rosbags.typesys import Stores, get_typestore
+
+    ts = get_typestore(Stores.ROS2_JAZZY)
+    String = ts.types['std_msgs/msg/String']
+    rng = np.random.default_rng(seed)
+    out = []
+    for i in range(count):
+        text = ''.join(rng.choice(list('abcdefghijklmnopqrstuvwxyz'), size)) + f' {i}'
+        out.append((t0 + int(round(i * 1e9 / rate)),
+                    bytes(ts.serialize_cdr(String(text), 'std_msgs/msg/String'))))
+    return out
+
+
+# Every layout: folder with metadata (MCAP, sqlite3), single files, split files without
+# metadata, and a recording of many sensor types. Rates keep each play under a second; the
+# split recording runs at about 2,500 messages/s at rate 5.
+REAL = [('rosbag2_talker_mcap', 20), ('rosbag2_talker_sqlite3', 20),
+        ('rosbag2_talker_mcap/talker.mcap', 20), ('rosbag2_talker_sqlite3/talker.db3', 20),
+        ('rosbag2_multiple_files_mcap', 5), ('rerun_recording', 20)]
+
+
+@pytest.mark.parametrize('bag,rate', REAL)
+def test_replay_plays_every_message_of_each_real_bag(bag, rate, node_process, ros_client):
+    path = REALBAGS / bag
+    with Recording(path) as rec:
+        topics = {t.name: t.msgtype for t in rec.topics.values()}
+        expected = {t.name: t.count for t in rec.topics.values()}
+    counter = Counter(ros_client, topics)
+    proc = _replay(node_process, path, '--rate', str(rate))
+    assert proc.proc.wait(timeout=60) == 0, proc.log()
+    playable = {t: n for t, n in expected.items() if message_class(topics[t]) and n}
+    assert playable, f'{bag}: nothing playable'
+    for topic, n in playable.items():
+        # /rosout also carries the log lines of the nodes themselves.
+        wait_for(lambda: counter.count(topic) >= n, 10, what=f'{n} messages on {topic}')
+        if topic != '/rosout':
+            assert counter.count(topic) == n, topic
+    skipped = {t for t in topics if message_class(topics[t]) is None}
+    for topic in skipped:
+        assert f"message type '{topics[topic]}' is not installed here" in proc.log()
+
+
+def test_replay_passes_the_recorded_bytes_through(node_process, ros_client):
+    path = REALBAGS / 'rosbag2_talker_mcap'
+    with Recording(path) as rec:
+        recorded = [d for t, _, _, d in rec.messages(['/topic'])]
+    counter = Counter(ros_client, {'/topic': 'std_msgs/msg/String'})
+    proc = _replay(node_process, path, '--rate', '10', '--topics', '/topic')
+    assert proc.proc.wait(timeout=60) == 0, proc.log()
+    wait_for(lambda: counter.count('/topic') == len(recorded), 10, what='all /topic messages')
+    assert [bytes(d) for d in counter.data['/topic']] == recorded
+
+
+def test_replay_keeps_real_time_for_a_30_hz_stream(tmp_path, node_process, ros_client):
+    msgs = _strings(60, 30.0)
+    bag = _write_bag(tmp_path / 'stream', {'/stream': msgs})
+    counter = Counter(ros_client, {'/stream': 'std_msgs/msg/String'})
+    proc = _replay(node_process, bag)
+    assert proc.proc.wait(timeout=60) == 0, proc.log()
+    wait_for(lambda: counter.count('/stream') == 60, 10, what='60 messages')
+    arrivals = np.array(counter.arrivals['/stream'])
+    stamps = np.array([s for s, _ in msgs]) * 1e-9
+    span = stamps[-1] - stamps[0]
+    error = abs((arrivals[-1] - arrivals[0]) - span) / span
+    assert error < 0.05, f'played {arrivals[-1] - arrivals[0]:.3f} s of a {span:.3f} s stream'
+    lag = (arrivals - arrivals[0]) - (stamps - stamps[0])
+    assert np.median(np.abs(lag)) < 0.05 * span
+
+
+def test_replay_rate_offset_and_topic_filter(tmp_path, node_process, ros_client):
+    a, b = _strings(40, 40.0), _strings(40, 40.0, seed=1)
+    bag = _write_bag(tmp_path / 'two', {'/a': a, '/b': b})
+    counter = Counter(ros_client, {'/a': 'std_msgs/msg/String', '/b': 'std_msgs/msg/String'})
+    proc = _replay(node_process, bag, '--rate', '2', '--topics', '/b', '--start-offset', '0.5')
+    assert proc.proc.wait(timeout=60) == 0, proc.log()
+    expected = sum(1 for s, _ in b if s >= b[0][0] + 500_000_000)
+    wait_for(lambda: counter.count('/b') == expected, 10, what=f'{expected} on /b')
+    arrivals = counter.arrivals['/b']
+    span = (b[-1][0] - b[0][0] - 500_000_000) * 1e-9 / 2     # rate 2: half the time
+    assert arrivals[-1] - arrivals[0] == pytest.approx(span, rel=0.1, abs=0.02)
+    assert counter.count('/a') == 0
+
+
+def test_replay_loops_until_stopped(tmp_path, node_process, ros_client):
+    bag = _write_bag(tmp_path / 'short', {'/s': _strings(10, 50.0)})
+    counter = Counter(ros_client, {'/s': 'std_msgs/msg/String'})
+    proc = _replay(node_process, bag, '--loop')
+    wait_for(lambda: counter.count('/s') >= 25, 20, what='three passes')
+    proc.proc.send_signal(signal.SIGINT)
+    assert proc.proc.wait(timeout=10) == 0, proc.log()
+
+
+def test_replay_skips_a_type_that_is_not_installed_with_one_warning(tmp_path, node_process,
+                                                                     ros_client):
+    known = _strings(5, 50.0)
+    bag = _write_bag(tmp_path / 'mixed', {'/known': known, '/thing': _strings(5, 50.0),
+                                          '/thing2': _strings(3, 50.0)},
+                     {'/thing': 'nbv_missing_msgs/msg/Thing',
+                      '/thing2': 'nbv_missing_msgs/msg/Thing'})
+    counter = Counter(ros_client, {'/known': 'std_msgs/msg/String'})
+    proc = _replay(node_process, bag)
+    assert proc.proc.wait(timeout=60) == 0, proc.log()
+    wait_for(lambda: counter.count('/known') == 5, 10, what='5 messages on /known')
+    assert proc.log().count("'nbv_missing_msgs/msg/Thing' is not installed") == 1
+
+
+def test_replay_of_a_truncated_file_plays_what_it_can_and_names_the_file(tmp_path,
+                                                                        node_process,
+                                                                        ros_client):
+    # ~300 kB messages: rosbags closes an MCAP chunk at 1 MB, so the file has several chunks.
+    msgs = _strings(12, 50.0, size=300_000)
+    bag = _write_bag(tmp_path / 'cut', {'/big': msgs})
+    mcap = bag / 'cut.mcap'
+    data = mcap.read_bytes()
+    mcap.write_bytes(data[:int(len(data) * 0.6)])
+    counter = Counter(ros_client, {'/big': 'std_msgs/msg/String'})
+    proc = _replay(node_process, bag)
+    assert proc.proc.wait(timeout=60) == 1, proc.log()
+    assert f'damaged recording file {mcap}' in proc.log()
+    wait_for(lambda: counter.count('/big') >= 3, 10, what='the intact chunks')
+    assert counter.count('/big') < 12
+    assert [bytes(d) for d in counter.data['/big']] == [d for _, d in msgs[:counter.count(
+        '/big')]]
+
+
+def test_replay_of_garbage_exits_non_zero_naming_the_file(tmp_path, node_process):
+    junk = tmp_path / 'junk.mcap'
+    junk.write_bytes(np.random.default_rng(0).bytes(5000))
+    proc = node_process(['nbv', 'replay', str(junk)], name='junk')
+    assert proc.proc.wait(timeout=60) == 1, proc.log()
+    assert str(junk) in proc.log()

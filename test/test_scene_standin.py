@@ -1,0 +1,216 @@
+"""The arm-and-camera stand-in: its motion model, and the node serving the bundled scene bag."""
+import math
+import threading
+
+import numpy as np
+import pytest
+
+from conftest import wait_for
+from nbv_mapping.geometry import look_at, pose_distance
+from nbv_scene.standin import ArmStandin, Refusal, interpolate_pose
+
+pytestmark = pytest.mark.timeout(120)
+
+TOL_M, TOL_RAD = 0.005, math.radians(1.0)
+
+
+def _poses():
+    return np.stack([look_at((0.5 * math.cos(a), 0.5 * math.sin(a), 0.4), (0, 0, 0))
+                     for a in (0.3, 1.2, 2.1)])
+
+
+# ---- ROS-free motion model --------------------------------------------------------------------
+
+def test_interpolation_starts_and_ends_at_the_poses_and_passes_between():
+    a, b = _poses()[0], _poses()[2]
+    np.testing.assert_allclose(interpolate_pose(a, b, 0.0), a, atol=1e-12)
+    np.testing.assert_allclose(interpolate_pose(a, b, 1.0), b, atol=1e-12)
+    mid = interpolate_pose(a, b, 0.5)
+    np.testing.assert_allclose(mid[:3, 3], (a[:3, 3] + b[:3, 3]) / 2, atol=1e-12)
+    _, total = pose_distance(a, b)
+    _, half = pose_distance(a, mid)
+    assert half == pytest.approx(total / 2, rel=1e-6)       # slerp: half the rotation
+
+
+def test_arm_accepts_a_recorded_pose_within_tolerance_and_travels_there():
+    arm = ArmStandin(_poses(), 0, travel_time=1.0, position_tolerance=TOL_M,
+                     angle_tolerance=TOL_RAD)
+    target = _poses()[2].copy()
+    target[:3, 3] += (0.003, 0.0, 0.0)                       # 3 mm off: still pose 2
+    assert arm.command(target, now=10.0) == 2
+    assert arm.moving(10.5)
+    on_the_way = arm.pose(10.5)
+    assert pose_distance(on_the_way, _poses()[0])[0] > 0.05
+    assert pose_distance(on_the_way, _poses()[2])[0] > 0.05
+    assert not arm.moving(11.0)
+    np.testing.assert_array_equal(arm.pose(11.0), _poses()[2])   # the recorded pose exactly
+
+
+def test_arm_refuses_an_unrecorded_pose_and_stays():
+    arm = ArmStandin(_poses(), 1, 1.0, TOL_M, TOL_RAD)
+    target = _poses()[2].copy()
+    target[:3, 3] += (0.0, 0.0, 0.02)
+    refusal = arm.command(target, now=0.0)
+    assert isinstance(refusal, Refusal) and refusal.nearest == 2
+    assert refusal.distance == pytest.approx(0.02)
+    assert not arm.moving(0.1) and arm.index == 1
+    turned = _poses()[1] @ np.diag([1.0, -1.0, -1.0, 1.0])    # same place, turned 180 deg
+    assert isinstance(arm.command(turned, now=0.0), Refusal)
+
+
+def test_a_new_target_mid_way_starts_from_where_the_arm_is():
+    arm = ArmStandin(_poses(), 0, 1.0, TOL_M, TOL_RAD)
+    arm.command(_poses()[2], now=0.0)
+    here = arm.pose(0.5)
+    arm.command(_poses()[1], now=0.5)
+    np.testing.assert_allclose(arm.pose(0.5), here, atol=1e-12)   # no jump
+    assert arm.moving(1.2) and not arm.moving(1.5)
+
+
+# ---- the node over DDS ----------------------------------------------------------------------
+
+class _Watch:
+    """Raw subscriptions to one arm's topics, decoded with the scene bag's type store."""
+
+    def __init__(self, client, arm: str) -> None:
+        from geometry_msgs.msg import PoseArray, PoseStamped
+        from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+        from sensor_msgs.msg import Image, PointCloud2
+
+        from nbv_common.qos import LATCHED_QOS
+        from nbv_scene.scenebag import BagMessages
+
+        self.msgs = BagMessages()
+        self.lock = threading.Lock()
+        self.poses: list[tuple[int, np.ndarray]] = []
+        self.images: list[tuple[int, bytes]] = []
+        self.latched: dict[str, bytes] = {}
+        deep = QoSProfile(depth=1000, history=HistoryPolicy.KEEP_LAST,
+                          reliability=ReliabilityPolicy.RELIABLE)
+        best = QoSProfile(depth=100, history=HistoryPolicy.KEEP_LAST,
+                          reliability=ReliabilityPolicy.BEST_EFFORT)
+        node = client.node
+        self.subs = [
+            node.create_subscription(PoseStamped, f'/{arm}/camera_pose', self._pose, deep,
+                                     raw=True),
+            node.create_subscription(Image, f'/{arm}/camera/depth/image_rect_raw',
+                                     self._image, best, raw=True),
+            node.create_subscription(PoseArray, f'/{arm}/candidates',
+                                     lambda d: self._latch('candidates', d), LATCHED_QOS,
+                                     raw=True),
+            node.create_subscription(PointCloud2, '/reference/points',
+                                     lambda d: self._latch('reference', d), LATCHED_QOS,
+                                     raw=True),
+        ]
+        self.target = node.create_publisher(PoseStamped, f'/{arm}/target_pose', 1)
+
+    def _pose(self, data: bytes) -> None:
+        stamp, _, T = self.msgs.parse_pose_stamped(data)
+        with self.lock:
+            self.poses.append((stamp, T))
+
+    def _image(self, data: bytes) -> None:
+        from nbv_scene.scenebag import _image_mm
+
+        msg = self.msgs.ts.deserialize_cdr(data, 'sensor_msgs/msg/Image')
+        stamp = msg.header.stamp.sec * 10 ** 9 + msg.header.stamp.nanosec
+        with self.lock:
+            self.images.append((stamp, _image_mm(msg)))
+
+    def _latch(self, key: str, data: bytes) -> None:
+        with self.lock:
+            self.latched[key] = data
+
+    def snapshot(self):
+        with self.lock:
+            return list(self.poses), list(self.images)
+
+    def send(self, T: np.ndarray) -> None:
+        self.target.publish(self.msgs.pose_stamped(0, T))
+
+
+def _index_of(T, candidates) -> int | None:
+    for k, c in enumerate(candidates):
+        d, a = pose_distance(T, c)
+        if d < 1e-9 and a < 1e-6:
+            return k
+    return None
+
+
+def test_standin_serves_the_recorded_frame_of_each_commanded_pose(node_process, ros_client):
+    from nbv_scene.scenebag import bundled_bag_path, load_scene_bag
+
+    bag = load_scene_bag(bundled_bag_path())
+    left = bag.arms['left']
+    watch = _Watch(ros_client, 'left')
+    proc = node_process('cell_standin', params={'start_poses': [2, 5], 'travel_time': 0.5})
+    wait_for(lambda: 'serving' in proc.log(), 30, what='the stand-in to start')
+    assert 'left at pose 2, right at pose 5' in proc.log()
+    wait_for(lambda: len(watch.latched) == 2, 10, what='candidates and reference points')
+    cands = watch.msgs.ts.deserialize_cdr(watch.latched['candidates'],
+                                          'geometry_msgs/msg/PoseArray')
+    assert len(cands.poses) == len(left.candidates)
+    ref = watch.msgs.ts.deserialize_cdr(watch.latched['reference'],
+                                        'sensor_msgs/msg/PointCloud2')
+    assert ref.width == len(bag.reference) and ref.header.frame_id == 'world'
+
+    def frames_at(k, n, all_recorded=False):
+        """Check the next n frames (and, if asked, more until every recorded frame of pose k
+        came by: best-effort large frames may be dropped) are recorded frames of pose k, each
+        with a camera_pose of the same stamp. Returns the recorded frame indices seen."""
+        start = len(watch.snapshot()[1])
+        seen, checked = set(), start
+        recorded = left.poses[k].frames
+
+        def check_new():
+            nonlocal checked
+            poses, images = watch.snapshot()
+            stamps = dict(poses)
+            # Poses come reliably, frames best effort: a frame may overtake its pose.
+            while checked < len(images) and images[checked][0] in stamps:
+                stamp, frame = images[checked]
+                assert _index_of(stamps[stamp], left.candidates) == k
+                match = [i for i, f in enumerate(recorded) if np.array_equal(f, frame)]
+                assert match, f'frame at {stamp} is not a recorded frame of pose {k}'
+                seen.add(match[0])
+                checked += 1
+            enough = checked >= start + n
+            return enough and (not all_recorded or len(seen) == len(recorded))
+
+        wait_for(check_new, 15, what=f'{n} frames of pose {k}')
+        return seen
+
+    assert frames_at(2, 4, all_recorded=True) == {0, 1}   # cycles the pose's recorded frames
+
+    before = len(watch.snapshot()[0])
+    watch.send(left.candidates[7])
+    wait_for(lambda: any(_index_of(T, left.candidates) == 7
+                         for _, T in watch.snapshot()[0][before:]), 10, what='arrival at 7')
+    poses, images = watch.snapshot()
+    moving = [(s, T) for s, T in poses[before:] if _index_of(T, left.candidates) is None]
+    assert moving, 'camera_pose showed no motion between the poses'
+    arrived = next(s for s, T in poses[before:] if _index_of(T, left.candidates) == 7)
+    # While on the way: no depth frames, and never the old pose after motion began.
+    assert not [s for s, _ in images if moving[0][0] <= s < arrived]
+    assert all(_index_of(T, left.candidates) != 2 for s, T in poses if s > moving[0][0])
+    assert frames_at(7, 3)
+    assert 'left: moving from pose 2 to 7' in proc.log()
+
+    # A target no recording is near: refused with an error naming it, the arm stays.
+    off = left.candidates[7].copy()
+    off[:3, 3] += (0.0, 0.0, 0.03)
+    watch.send(off)
+    target = ', '.join(f'{v:.4f}' for v in off[:3, 3])
+    wait_for(lambda: f'no recorded pose within tolerance of the target at ({target})'
+             in proc.log(), 10, what='the refusal')
+    assert frames_at(7, 3)
+    assert all(_index_of(T, left.candidates) == 7 for _, T in watch.snapshot()[0][-10:])
+
+
+def test_standin_refuses_bad_parameters(node_process, tmp_path):
+    bad = node_process('cell_standin', params={'bag': str(tmp_path / 'missing')})
+    assert bad.proc.wait(timeout=30) == 2
+    assert "parameter 'bag'" in bad.log() and 'missing' in bad.log()
+    fast = node_process('cell_standin', params={'camera_rate': 60.0, 'pose_rate': 30.0})
+    assert fast.proc.wait(timeout=30) == 2
+    assert "parameter 'camera_rate'" in fast.log()
