@@ -14,6 +14,7 @@ setup(
         ('share/ament_index/resource_index/packages', [f'resource/{PACKAGE}']),
         (f'share/{PACKAGE}', ['package.xml']),
         (f'share/{PACKAGE}/config', glob('config/*.yaml')),
+        (f'share/{PACKAGE}/bags/scene1', glob('bags/scene1/*')),
     ],
     package_data={'': ['py.typed']},
     install_requires=['setuptools'],
