@@ -1,0 +1,271 @@
+"""The planner node: ``/nbv/plan`` (PlanViews) on the latest ``/nbv/map``.
+
+Holds the candidate view sets (from the cell configuration, published latched on
+``/<arm>/candidates``, or taken from those topics when ``candidate_source`` is ``topic``), scores
+them on the latest map with the compiled ray caster and answers with the chosen strategy's
+views. Every failure (no map yet, unknown arm, criterion or strategy, an arm without
+candidates, a joint search over the limit, forbidden pairs that cannot be avoided) is an
+answer with ``success`` false and a message, never an exception.
+
+Scores are cached per (map revision, criterion, candidate sets), so concurrent callers on one
+map share one cast; a lock serialises the compute (the numba kernels use every core anyway).
+"""
+from __future__ import annotations
+
+import threading
+import time
+
+from geometry_msgs.msg import PoseArray
+import numpy as np
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from std_msgs.msg import ColorRGBA
+from visualization_msgs.msg import Marker, MarkerArray
+
+from nbv_common.cell import ParameterError, ParamSpec, TypedListSpec
+from nbv_common.node_main import main_with
+from nbv_common.params import load_parameters
+from nbv_common.qos import LATCHED_QOS
+from nbv_interfaces.msg import VoxelMap
+from nbv_interfaces.srv import PlanViews
+from nbv_mapping import convert
+from nbv_planner import strategies
+from nbv_planner.candidates import as_candidate_array, cell_candidates
+from nbv_planner.information import (CRITERIA, CandidateScores, CrossedSetCache,
+                                     score_candidates)
+from nbv_planner.strategies import (DEFAULT_JOINT_LIMIT, STRATEGIES, Plan, PlanningError,
+                                    parse_forbidden, search)
+
+NODE_SPECS = (
+    ParamSpec('candidate_source', 'config',
+              'config: candidate sets from the cell configuration (generated or explicit), '
+              'published latched on each arm\'s candidates topic; topic: take them from those '
+              'topics (e.g. a scene bag or the cell)', choices=('config', 'topic')),
+    ParamSpec('default_criterion', 'oa', 'Criterion of a request that names none',
+              choices=CRITERIA),
+    ParamSpec('default_strategy', 'joint', 'Strategy of a request that names none',
+              choices=STRATEGIES),
+    ParamSpec('joint_limit', DEFAULT_JOINT_LIMIT,
+              'Largest number of view tuples |S_1 x ... x S_n| the joint strategy searches',
+              min=1, max=10**9),
+    ParamSpec('ray_stride', 0, 'Pixel stride of the scoring rays; 0 = full density (every '
+              'voxel of the frustum crossed by a ray)', min=0, max=256),
+    TypedListSpec('forbidden_pairs', [], 'Pose pairs the arms cannot hold together, each '
+                  '"arm_a:pose_a:arm_b:pose_b"', element='str'),
+    ParamSpec('markers_topic', '/nbv/plan_markers',
+              'MarkerArray of the candidates coloured by their gain F'),
+)
+
+
+# The services default keeps the last 10 requests: a burst of callers while one plan computes
+# would overflow it and lose requests silently. 100 deep holds any realistic burst.
+_SERVICE_QOS = QoSProfile(depth=100, history=HistoryPolicy.KEEP_LAST,
+                          reliability=ReliabilityPolicy.RELIABLE,
+                          durability=DurabilityPolicy.VOLATILE)
+
+
+class PlannerNode(Node):
+    """Serves ``/nbv/plan``; subscribes ``/nbv/map``; publishes or subscribes candidates."""
+
+    def __init__(self) -> None:
+        super().__init__('planner_node')
+        self.cell, self.params = load_parameters(self, NODE_SPECS)
+        try:
+            self.forbidden = parse_forbidden(self.params['forbidden_pairs'])
+        except ValueError as err:
+            raise ParameterError(f"parameter 'forbidden_pairs': {err}") from err
+        for f in self.forbidden:
+            for arm in (f.arm_a, f.arm_b):
+                if arm not in self.cell.arm_names:
+                    raise ParameterError(
+                        f"parameter 'forbidden_pairs': unknown arm '{arm}' in {f}; the cell "
+                        f"has: {', '.join(self.cell.arm_names)}")
+        self._stride = self.params['ray_stride'] or None
+        self._lock = threading.Lock()        # map and candidates snapshot
+        self._compute = threading.Lock()     # one scoring / search at a time
+        self._map_msg: VoxelMap | None = None
+        self._grid = None                    # (revision, VoxelGrid) converted lazily
+        self._candidates: dict[str, np.ndarray] = {}
+        self._candidates_version = 0
+        self._cache: dict[tuple, CandidateScores] = {}
+        self._crossed_sets = CrossedSetCache()
+
+        # Compile (or load) the kernels now, so the first request is not slowed by it.
+        strategies.warm_up()
+
+        self._io_group = MutuallyExclusiveCallbackGroup()
+        self._service_group = ReentrantCallbackGroup()
+        self.create_subscription(VoxelMap, '/nbv/map', self._on_map, LATCHED_QOS,
+                                 callback_group=self._io_group)
+        self._markers = self.create_publisher(MarkerArray, self.params['markers_topic'],
+                                              LATCHED_QOS)
+        self._candidate_pubs = {}
+        if self.params['candidate_source'] == 'config':
+            sets = cell_candidates(self.cell)
+            with self._lock:
+                self._candidates = sets
+                self._candidates_version += 1
+            for arm, poses in sets.items():
+                pub = self.create_publisher(PoseArray, self.cell.topic('candidates', arm),
+                                            LATCHED_QOS)
+                pub.publish(convert.matrices_to_pose_array(poses, self.cell.world_frame,
+                                                           self.get_clock().now().to_msg()))
+                self._candidate_pubs[arm] = pub
+        else:
+            for arm in self.cell.arm_names:
+                self.create_subscription(
+                    PoseArray, self.cell.topic('candidates', arm),
+                    lambda msg, arm=arm: self._on_candidates(arm, msg), LATCHED_QOS,
+                    callback_group=self._io_group)
+        self.create_service(PlanViews, '/nbv/plan', self._on_plan, qos_profile=_SERVICE_QOS,
+                            callback_group=self._service_group)
+        self.get_logger().info(
+            f"planner ready on /nbv/plan for arms {', '.join(self.cell.arm_names)} "
+            f"(candidates from {self.params['candidate_source']})")
+
+    # ---- subscriptions -------------------------------------------------------------------
+    def _on_map(self, msg: VoxelMap) -> None:
+        with self._lock:
+            self._map_msg = msg
+
+    def _on_candidates(self, arm: str, msg: PoseArray) -> None:
+        try:
+            poses = as_candidate_array(convert.pose_array_to_matrices(msg))
+        except ValueError as err:
+            self.get_logger().error(f'candidates of arm {arm} rejected: {err}')
+            return
+        with self._lock:
+            self._candidates = dict(self._candidates)
+            self._candidates[arm] = poses
+            self._candidates_version += 1
+
+    # ---- the service ---------------------------------------------------------------------
+    def _on_plan(self, request: PlanViews.Request, response: PlanViews.Response
+                 ) -> PlanViews.Response:
+        t0 = time.perf_counter()
+        try:
+            plan, poses = self._plan(request)
+        except (PlanningError, ValueError) as err:
+            response.success = False
+            response.message = str(err)
+            response.planning_time = time.perf_counter() - t0
+            self.get_logger().warning(f'plan refused: {err}')
+            return response
+        response.success = True
+        response.message = (f'{plan.strategy} {plan.criterion}: G = {plan.gain:.1f} bits '
+                            f'over {plan.evaluated} evaluations')
+        response.arms = list(plan.arms)
+        response.pose_indices = [int(i) for i in plan.pose_indices]
+        stamp = self.get_clock().now().to_msg()
+        response.poses = [convert.matrix_to_pose_stamped(T, self.cell.world_frame, stamp)
+                          for T in poses]
+        response.gain = float(plan.gain)
+        response.candidate_gains = [float(g) for a in plan.arms
+                                    for g in plan.candidate_gains[a]]
+        response.map_revision = int(plan.map_revision)
+        response.planning_time = time.perf_counter() - t0
+        return response
+
+    def _plan(self, request: PlanViews.Request) -> tuple[Plan, list[np.ndarray]]:
+        criterion = request.criterion or self.params['default_criterion']
+        strategy = request.strategy or self.params['default_strategy']
+        if criterion not in CRITERIA:
+            raise ValueError(f"unknown criterion '{criterion[:64]}'; known: "
+                             f"{', '.join(CRITERIA)}")
+        if strategy not in STRATEGIES:
+            raise ValueError(f"unknown strategy '{strategy[:64]}'; known: "
+                             f"{', '.join(STRATEGIES)}")
+        arms = list(request.arms) or list(self.cell.arm_names)
+        unknown = [a for a in arms if a not in self.cell.arm_names]
+        if unknown:
+            raise ValueError(f"unknown arm(s) {', '.join(a[:64] for a in unknown)}; the cell "
+                             f"has: {', '.join(self.cell.arm_names)}")
+        if len(set(arms)) != len(arms):
+            raise ValueError(f'each arm may appear once, got {arms}')
+        with self._lock:
+            msg = self._map_msg
+            candidates = self._candidates
+            version = self._candidates_version
+        if msg is None:
+            raise ValueError('no map received on /nbv/map yet')
+        missing = [a for a in arms if a not in candidates]
+        if missing:
+            raise ValueError(f"arm(s) {', '.join(missing)} have no candidates (waiting for "
+                             f"{', '.join(self.cell.topic('candidates', a) for a in missing)})")
+        with self._compute:
+            grid = self._grid_of(msg)
+            scores = self._scores(grid, candidates, version, criterion)
+            plan = search(scores, strategy, arms, int(request.seed), self.forbidden,
+                          self.params['joint_limit'])
+        self._publish_markers(plan, candidates)
+        return plan, [candidates[a][i] for a, i in zip(plan.arms, plan.pose_indices)]
+
+    def _grid_of(self, msg: VoxelMap):
+        if self._grid is None or self._grid[2] is not msg:
+            self._grid = (msg.revision, convert.voxelmap_to_grid(msg, copy=False), msg)
+        return self._grid[1]
+
+    def _scores(self, grid, candidates: dict[str, np.ndarray], version: int,
+                criterion: str) -> CandidateScores:
+        key = (int(grid.revision), id(self._grid[2]), version, criterion)
+        scores = self._cache.get(key)
+        if scores is None:
+            scores = score_candidates(grid, candidates, self.cell.camera, self.cell.max_range,
+                                      criterion, self._stride, self._crossed_sets)
+            # Keep the scores of the latest map only: older revisions are not asked for again.
+            self._cache = {k: v for k, v in self._cache.items() if k[:3] == key[:3]}
+            self._cache[key] = scores
+            self.get_logger().info(
+                f'scored {sum(scores.counts.values())} candidates ({criterion}) on map revision '
+                f'{grid.revision} in {1e3 * sum(scores.timings.values()):.0f} ms')
+        return scores
+
+    # ---- markers -------------------------------------------------------------------------
+    def _publish_markers(self, plan: Plan, candidates: dict[str, np.ndarray]) -> None:
+        stamp = self.get_clock().now().to_msg()
+        out = MarkerArray()
+        clear = Marker()
+        clear.action = Marker.DELETEALL
+        out.markers.append(clear)
+        all_f = np.concatenate([plan.candidate_gains[a] for a in plan.arms])
+        lo, hi = float(all_f.min()), float(all_f.max())
+        chosen = dict(zip(plan.arms, plan.pose_indices))
+        for arm in plan.arms:
+            for i, (T, f) in enumerate(zip(candidates[arm], plan.candidate_gains[arm])):
+                m = Marker()
+                m.header.frame_id = self.cell.world_frame
+                m.header.stamp = stamp
+                m.ns = f'candidates/{arm}'
+                m.id = i
+                m.type = Marker.ARROW
+                m.action = Marker.ADD
+                m.pose = convert.matrix_to_pose_msg(_arrow_pose(T))
+                big = i == chosen[arm]
+                m.scale.x, m.scale.y, m.scale.z = (0.12, 0.02, 0.02) if big else \
+                    (0.08, 0.01, 0.01)
+                m.color = _colour((f - lo) / (hi - lo) if hi > lo else 1.0)
+                m.text = f'{arm}[{i}] F={f:.1f} bits'
+                out.markers.append(m)
+        self._markers.publish(out)
+
+
+def _arrow_pose(T: np.ndarray) -> np.ndarray:
+    """An ARROW marker points along its x axis: rotate the optical z axis onto it."""
+    A = T.copy()
+    A[:3, 0], A[:3, 1], A[:3, 2] = T[:3, 2], T[:3, 0], T[:3, 1]
+    return A
+
+
+def _colour(t: float) -> ColorRGBA:
+    """Blue (lowest gain) to red (highest), t in [0, 1]."""
+    t = min(max(float(t), 0.0), 1.0)
+    return ColorRGBA(r=t, g=0.2, b=1.0 - t, a=1.0)
+
+
+def main() -> None:
+    main_with(PlannerNode)
+
+
+if __name__ == '__main__':
+    main()

@@ -1,0 +1,165 @@
+"""Plain numpy reference of the view scoring: slow, straightforward, the tests' oracle.
+
+The same definitions as the compiled path (raycast.py, information.py, strategies.py), written
+so that each step can be checked by eye:
+
+- a ray o + t d (unit d, t [m]) is clipped to the grid box and to t <= max_range;
+- the voxels it crosses are the pieces between consecutive voxel-boundary crossings: collect
+  every t at which the ray meets a plane x = x_0 + i r (and likewise y, z), sort, and take the
+  voxel holding the midpoint of each piece longer than MIN_SEGMENT (1 nm: shorter pieces are
+  rounding artefacts of rays through voxel edges);
+- p_vis of the k-th voxel on the ray is the product of (1 - p) over the k - 1 before it
+  (legacy: of p);
+- per view every voxel keeps its largest p_vis over the view's rays;
+- VE = H, OA = p_vis H; F = sum over the view's voxels; G = sum over voxels of the max over the
+  views of the tuple; joint = the first (lowest index) tuple of the largest G.
+"""
+from __future__ import annotations
+
+import itertools
+import math
+
+import numpy as np
+
+from nbv_mapping.camera import CameraIntrinsics
+from nbv_mapping.grid import VoxelGrid
+from nbv_planner.raycast import MIN_SEGMENT, default_stride, pixel_lattice
+
+
+def ray_directions(T_world_cam: np.ndarray, intrinsics: CameraIntrinsics,
+                   stride: int) -> np.ndarray:
+    """(R, 3) float64 unit ray directions in ``world`` through the pixel lattice of ``stride``."""
+    us, vs = pixel_lattice(intrinsics.width, intrinsics.height, stride)
+    uu, vv = np.meshgrid(us, vs)
+    cam = np.stack([(uu.ravel() - intrinsics.cx) / intrinsics.fx,
+                    (vv.ravel() - intrinsics.cy) / intrinsics.fy,
+                    np.ones(uu.size)], axis=1)
+    cam /= np.linalg.norm(cam, axis=1, keepdims=True)
+    return cam @ np.asarray(T_world_cam, dtype=np.float64)[:3, :3].T
+
+
+def clip_ray(o: np.ndarray, d: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+             max_range: float) -> tuple[float, float]:
+    """[t0, t1] of the ray o + t d inside the box [lo, hi] with 0 <= t <= max_range.
+
+    Returns t1 <= t0 when the ray misses.
+    """
+    t0, t1 = 0.0, float(max_range)
+    for a in range(3):
+        if d[a] == 0.0:
+            if not lo[a] <= o[a] <= hi[a]:
+                return 1.0, 0.0
+            continue
+        ta, tb = sorted(((lo[a] - o[a]) / d[a], (hi[a] - o[a]) / d[a]))
+        t0, t1 = max(t0, ta), min(t1, tb)
+    return t0, t1
+
+
+def trace_ray(grid: VoxelGrid, o: np.ndarray, d: np.ndarray,
+              max_range: float) -> np.ndarray:
+    """(M,) int64 flat indices of the voxels o + t d crosses, in order along the ray."""
+    lo = grid.origin
+    hi = grid.max_corner
+    t0, t1 = clip_ray(o, d, lo, hi, max_range)
+    if not t1 > t0:
+        return np.empty(0, dtype=np.int64)
+    res = grid.resolution
+    ts = [np.array([t0, t1])]
+    for a in range(3):
+        if d[a] == 0.0:
+            continue
+        planes = lo[a] + np.arange(grid.size[a] + 1) * res
+        t = (planes - o[a]) * (1.0 / d[a])
+        ts.append(t[(t > t0) & (t < t1)])
+    t = np.unique(np.concatenate(ts))
+    mid = 0.5 * (t[:-1] + t[1:])
+    keep = t[1:] - t[:-1] > MIN_SEGMENT
+    idx = np.floor((o + mid[keep, None] * d - lo) / res).astype(np.int64)
+    idx = np.clip(idx, 0, np.asarray(grid.size) - 1)
+    nx, ny, _ = grid.size
+    return idx[:, 0] + nx * (idx[:, 1] + ny * idx[:, 2])
+
+
+def visibility_along(p: np.ndarray, legacy: bool = False) -> np.ndarray:
+    """(M,) occupancy probabilities in ray order -> (M,) p_vis: product over the ones before.
+
+    p_vis[0] = 1; p_vis[k] = prod_{j < k} (1 - p[j]) (legacy: prod_{j < k} p[j]).
+    """
+    factors = p if legacy else 1.0 - p
+    return np.concatenate([[1.0], np.cumprod(factors)[:-1]]) if len(p) else np.empty(0)
+
+
+def reference_cast(grid: VoxelGrid, T_world_cam: np.ndarray, intrinsics: CameraIntrinsics,
+                   max_range: float, stride: int | None = None,
+                   legacy: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """One view: (sorted (M,) int64 flat indices of the crossed voxels, (M,) float64 max p_vis).
+
+    ``stride`` None = the same default (full) density as the compiled caster.
+    """
+    if stride is None:
+        stride = default_stride(grid, T_world_cam, intrinsics, max_range)
+    prob = 1.0 / (1.0 + np.exp(-grid.flat.astype(np.float64)))
+    best = np.full(grid.num_voxels, -1.0)
+    o = np.asarray(T_world_cam, dtype=np.float64)[:3, 3]
+    for d in ray_directions(T_world_cam, intrinsics, stride):
+        flat = trace_ray(grid, o, d, max_range)
+        if len(flat):
+            np.maximum.at(best, flat, visibility_along(prob[flat], legacy))
+    crossed = np.flatnonzero(best >= 0.0)
+    return crossed, best[crossed]
+
+
+def entropy_bits(p: np.ndarray) -> np.ndarray:
+    """Binary entropy H(p) = -p log2 p - (1 - p) log2 (1 - p) [bits], elementwise, float64."""
+    p = np.asarray(p, dtype=np.float64)
+    with np.errstate(divide='ignore', invalid='ignore'):
+        h = -p * np.log2(p) - (1.0 - p) * np.log2(1.0 - p)
+    return np.where((p <= 0.0) | (p >= 1.0), 0.0, h)
+
+
+def reference_information(grid: VoxelGrid, crossed: np.ndarray, p_vis: np.ndarray,
+                          criterion: str) -> np.ndarray:
+    """Dense (N,) float64 VI of one view: VE = H on crossed voxels, OA = p_vis H, 0 elsewhere.
+
+    ``criterion`` 'oa_legacy' expects the p_vis of a legacy cast.
+    """
+    prob = 1.0 / (1.0 + np.exp(-grid.flat.astype(np.float64)))
+    h = entropy_bits(prob)
+    vi = np.zeros(grid.num_voxels)
+    if criterion == 've':
+        vi[crossed] = h[crossed]
+    elif criterion in ('oa', 'oa_legacy'):
+        vi[crossed] = p_vis * h[crossed]
+    else:
+        raise ValueError(f'criterion must be ve, oa or oa_legacy, got {criterion!r}')
+    return vi
+
+
+def reference_scores(grid: VoxelGrid, poses: np.ndarray, intrinsics: CameraIntrinsics,
+                     max_range: float, criterion: str,
+                     stride: int | None = None) -> np.ndarray:
+    """(V, N) float64 dense VI of every view of ``poses`` (V, 4, 4)."""
+    legacy = criterion == 'oa_legacy'
+    rows = []
+    for T in np.asarray(poses, dtype=np.float64).reshape(-1, 4, 4):
+        crossed, pv = reference_cast(grid, T, intrinsics, max_range, stride, legacy)
+        rows.append(reference_information(grid, crossed, pv, criterion))
+    return np.stack(rows)
+
+
+def reference_gain(vi_rows: np.ndarray) -> float:
+    """G = sum over voxels of the max over the given views' VI (a single view: F)."""
+    return float(np.max(np.atleast_2d(vi_rows), axis=0).sum())
+
+
+def reference_joint(vi_per_arm: list[np.ndarray]) -> tuple[tuple[int, ...], float]:
+    """Exhaustive argmax of G over S_1 x ... x S_n; each entry (k_i, N) dense VI of one arm.
+
+    Returns (pose index per arm, G); ties go to the lexicographically lowest tuple.
+    """
+    best, best_gain = None, -math.inf
+    for combo in itertools.product(*[range(len(v)) for v in vi_per_arm]):
+        g = reference_gain(np.stack([vi_per_arm[i][c] for i, c in enumerate(combo)]))
+        if g > best_gain:
+            best, best_gain = combo, g
+    return best, best_gain

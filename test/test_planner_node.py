@@ -1,0 +1,216 @@
+"""The planner node over DDS: /nbv/plan answers, errors as answers, 20 concurrent callers,
+candidates published or taken from topics, markers."""
+import numpy as np
+import pytest
+import yaml
+
+from conftest import wait_for
+from nbv_common.cell import CellConfig, default_config_path, flatten, resolve_values
+from nbv_planner.candidates import cell_candidates
+from nbv_planner.strategies import ForbiddenPair, plan_views
+
+# A coarse cell keeps each fresh scoring well under a second: 2 cm voxels, every 4th pixel.
+CELL = {'resolution': 0.02}
+STRIDE = 4
+
+
+def make_cell(overrides=None) -> CellConfig:
+    """The cell the started planner sees: the default config with CELL on top."""
+    doc = yaml.safe_load(default_config_path().read_text())
+    values = flatten(doc['/**']['ros__parameters'])
+    values.update(CELL)
+    values.update(overrides or {})
+    return CellConfig.from_values(resolve_values(values))
+
+
+def scene_grid(cell: CellConfig, revision: int = 7):
+    """A map with an occupied block on the table, the space above it observed free."""
+    grid = cell.make_grid()
+    sm = grid.sensor_model
+    grid.log_odds[:, :, :] = 0.0
+    grid.log_odds[0:6, 18:32, 20:30] = sm.l_max       # a 12 cm tall block
+    grid.log_odds[0, :, :] = sm.l_max                 # the table top
+    grid.log_odds[8:20, :, :25] = sm.l_min            # free space over half the table
+    grid.revision = revision
+    return grid
+
+
+def start_planner(node_process, **params):
+    merged = {'ray_stride': STRIDE, **CELL, **params}
+    return node_process('planner_node', params_files=[default_config_path()], params=merged)
+
+
+def publish_map(ros_client, grid, cell):
+    from nbv_common.qos import LATCHED_QOS
+    from nbv_interfaces.msg import VoxelMap
+    from nbv_mapping import convert
+    pub = ros_client.node.create_publisher(VoxelMap, '/nbv/map', LATCHED_QOS)
+    pub.publish(convert.grid_to_voxelmap(grid, cell.world_frame,
+                                         ros_client.node.get_clock().now().to_msg()))
+    return pub
+
+
+def request(criterion='', strategy='', arms=(), seed=0):
+    from nbv_interfaces.srv import PlanViews
+    return PlanViews.Request(criterion=criterion, strategy=strategy, arms=list(arms), seed=seed)
+
+
+def plan_client(ros_client):
+    from nbv_interfaces.srv import PlanViews
+    return ros_client.node.create_client(PlanViews, '/nbv/plan')
+
+
+def wait_for_revision(ros_client, client, revision, **kw):
+    """Call until the answer is computed on ``revision`` (the map arrived); that answer."""
+    def attempt():
+        r = ros_client.call(client, request(**kw))
+        return r if r.success and r.map_revision == revision else None
+    return wait_for(attempt, 30.0, interval=0.05, what=f'a plan on map revision {revision}')
+
+
+def test_plans_answers_errors_and_concurrent_callers(node_process, ros_client):
+    from geometry_msgs.msg import PoseArray
+    from nbv_common.qos import LATCHED_QOS
+    from nbv_mapping import convert
+    from visualization_msgs.msg import MarkerArray
+
+    cell = make_cell()
+    start_planner(node_process)
+    client = plan_client(ros_client)
+
+    # Before any map: an answer that says so.
+    r = ros_client.call(client, request(), timeout=60.0)
+    assert not r.success and 'no map' in r.message
+
+    # Candidates are published latched, equal to the configured (generated) sets.
+    got = {}
+    for arm in cell.arm_names:
+        ros_client.node.create_subscription(
+            PoseArray, cell.topic('candidates', arm),
+            lambda msg, arm=arm: got.__setitem__(arm, convert.pose_array_to_matrices(msg)),
+            LATCHED_QOS)
+    markers = []
+    ros_client.node.create_subscription(MarkerArray, '/nbv/plan_markers', markers.append,
+                                        LATCHED_QOS)
+    wait_for(lambda: len(got) == 2, 10.0, what='candidate sets')
+    expected_sets = cell_candidates(cell)
+    for arm in cell.arm_names:
+        np.testing.assert_allclose(got[arm], expected_sets[arm], atol=1e-9)
+
+    grid = scene_grid(cell)
+    _pub = publish_map(ros_client, grid, cell)  # noqa: F841 -- keeps the latched map alive
+    first = wait_for_revision(ros_client, client, grid.revision)
+
+    expected = {}
+    for criterion in ('oa', 've', 'oa_legacy'):
+        for strategy in ('joint', 'independent', 'greedy', 'random'):
+            expected[criterion, strategy] = plan_views(
+                grid, expected_sets, cell.camera, cell.max_range, criterion, strategy,
+                seed=3, stride=STRIDE)
+    # The default request is OA, joint, all arms.
+    exp = expected['oa', 'joint']
+    assert list(first.arms) == ['left', 'right']
+    assert tuple(first.pose_indices) == exp.pose_indices
+    assert first.gain == pytest.approx(exp.gain, rel=1e-9)
+    np.testing.assert_allclose(first.candidate_gains,
+                               np.concatenate([exp.candidate_gains[a] for a in first.arms]),
+                               rtol=1e-9)
+    for arm, i, pose in zip(first.arms, first.pose_indices, first.poses):
+        assert pose.header.frame_id == 'world'
+        np.testing.assert_allclose(convert.pose_stamped_to_matrix(pose), expected_sets[arm][i],
+                                   atol=1e-9)
+    assert first.planning_time > 0
+    # Joint beats independent here: the arms see the block's two sides.
+    assert first.gain >= expected['oa', 'independent'].gain
+
+    # Markers: one arrow per candidate (after a DELETEALL).
+    wait_for(lambda: markers, 10.0, what='plan markers')
+    arrows = [m for m in markers[-1].markers if m.ns.startswith('candidates/')]
+    assert len(arrows) == 20
+
+    # Errors are answers.
+    for req, words in [(request(arms=['left', 'nose']), 'unknown arm'),
+                       (request(criterion='entropy'), 'unknown criterion'),
+                       (request(strategy='best'), 'unknown strategy'),
+                       (request(arms=['left', 'left']), 'once')]:
+        r = ros_client.call(client, req)
+        assert not r.success and words in r.message, r.message
+
+    # 20 callers at once, a mix of criteria, strategies and arm subsets: all correct.
+    kinds = [(c, s) for c in ('oa', 've', 'oa_legacy') for s in
+             ('joint', 'independent', 'greedy', 'random')]
+    reqs = [(kinds[i % len(kinds)], ['right'] if i % 7 == 3 else []) for i in range(20)]
+    clients = [plan_client(ros_client) for _ in range(20)]
+    wait_for(lambda: all(c.service_is_ready() for c in clients), 10.0, what='20 clients')
+    futures = [c.call_async(request(k[0], k[1], arms, seed=3))
+               for c, (k, arms) in zip(clients, reqs)]
+    wait_for(lambda: all(f.done() for f in futures), 60.0, what='20 concurrent answers')
+    for f, ((criterion, strategy), arms) in zip(futures, reqs):
+        r = f.result()
+        assert r.success, r.message
+        assert r.map_revision == grid.revision
+        if arms:
+            single = plan_views(grid, expected_sets, cell.camera, cell.max_range, criterion,
+                                strategy, arms=arms, seed=3, stride=STRIDE)
+            assert tuple(r.pose_indices) == single.pose_indices
+            assert r.gain == pytest.approx(single.gain, rel=1e-9)
+        else:
+            exp = expected[criterion, strategy]
+            assert tuple(r.pose_indices) == exp.pose_indices, (criterion, strategy)
+            assert r.gain == pytest.approx(exp.gain, rel=1e-9)
+
+
+def test_topic_candidates_limits_and_forbidden_pairs(node_process, ros_client):
+    from geometry_msgs.msg import PoseArray
+    from nbv_common.qos import LATCHED_QOS
+    from nbv_mapping import convert
+
+    cell = make_cell()
+    sets = cell_candidates(cell)
+    # Three poses per arm from a bag or the cell; joint over 3 x 3 = 9 > 8 is refused.
+    mine = {arm: sets[arm][:3] for arm in cell.arm_names}
+    best = plan_views(scene_grid(cell), mine, cell.camera, cell.max_range, 'oa', 'greedy',
+                      stride=STRIDE)
+    forbidden = f'left:{best.pose_indices[0]}:right:{best.pose_indices[1]}'
+    start_planner(node_process, candidate_source='topic', joint_limit=8,
+                  forbidden_pairs=[forbidden])
+    client = plan_client(ros_client)
+    grid = scene_grid(cell)
+    _map = publish_map(ros_client, grid, cell)  # noqa: F841
+    pubs = {arm: ros_client.node.create_publisher(PoseArray, cell.topic('candidates', arm),
+                                                  LATCHED_QOS) for arm in cell.arm_names}
+    stamp = ros_client.node.get_clock().now().to_msg()
+    pubs['left'].publish(convert.matrices_to_pose_array(mine['left'], 'world', stamp))
+
+    def answer(**kw):
+        return wait_for(lambda: (r := ros_client.call(client, request(**kw), timeout=60.0))
+                        and 'no map' not in r.message and r, 30.0, what='an answer on the map')
+
+    r = answer(strategy='greedy')
+    assert not r.success and 'right' in r.message and 'no candidates' in r.message
+    # The left arm alone plans on its three topic candidates.
+    r = answer(strategy='greedy', arms=['left'])
+    assert r.success and len(r.candidate_gains) == 3
+    pubs['right'].publish(convert.matrices_to_pose_array(mine['right'], 'world', stamp))
+    r = wait_for(lambda: (x := ros_client.call(client, request(strategy='greedy'))).success
+                 and x, 20.0, what='a plan with both candidate sets')
+    assert len(r.candidate_gains) == 6
+    # The forbidden pair holds: greedy's unconstrained choice is not taken.
+    assert tuple(r.pose_indices) != best.pose_indices
+    expected = plan_views(grid, mine, cell.camera, cell.max_range, 'oa', 'greedy', stride=STRIDE,
+                          forbidden=[ForbiddenPair('left', best.pose_indices[0], 'right',
+                                                   best.pose_indices[1])])
+    assert tuple(r.pose_indices) == expected.pose_indices
+    for arm, i, pose in zip(r.arms, r.pose_indices, r.poses):
+        np.testing.assert_allclose(convert.pose_stamped_to_matrix(pose), mine[arm][i],
+                                   atol=1e-9)
+    r = ros_client.call(client, request(strategy='joint'))
+    assert not r.success and 'joint_limit=8' in r.message
+    assert ros_client.call(client, request(strategy='joint', arms=['right'])).success
+
+
+def test_bad_forbidden_pair_is_refused_at_start(node_process):
+    node = start_planner(node_process, forbidden_pairs=['left:0:nose:1'])
+    wait_for(lambda: not node.alive(), 30.0, what='the planner to refuse its parameters')
+    assert node.proc.returncode == 2
+    assert "unknown arm 'nose'" in node.log()

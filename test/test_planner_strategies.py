@@ -1,0 +1,219 @@
+"""Strategies on scored candidates: joint, independent, greedy, random; forbidden pose pairs."""
+import itertools
+
+import numpy as np
+import pytest
+
+from nbv_planner import reference
+from nbv_planner.information import scores_from_dense, tuple_gain
+from nbv_planner.strategies import (STRATEGIES, ForbiddenPair, InfeasiblePlan, SearchTooLarge,
+                                    parse_forbidden, plan_views, search)
+
+from test_planner_raycast import SMALL_CAM, random_grid, random_views
+
+
+def random_instance(seed, arms=3, k=4, voxels=120, density=0.35):
+    """Dense VI per arm: each view sees a random subset of the voxels with random values."""
+    rng = np.random.default_rng(seed)
+    out = {}
+    for i in range(arms):
+        seen = rng.random((k, voxels)) < density
+        out[f'arm{i}'] = np.where(seen, rng.random((k, voxels)), 0.0)
+    return out
+
+
+def brute_force(dense, forbidden=()):
+    """Lexicographically first argmax of G over the allowed tuples, from the dense definition."""
+    arms = list(dense)
+    best, best_g = None, -np.inf
+    for combo in itertools.product(*[range(len(dense[a])) for a in arms]):
+        if any(combo[arms.index(f.arm_a)] == f.pose_a and combo[arms.index(f.arm_b)] == f.pose_b
+               for f in forbidden):
+            continue
+        g = reference.reference_gain(np.stack([dense[a][c] for a, c in zip(arms, combo)]))
+        if g > best_g + 1e-9:
+            best, best_g = combo, g
+    return best, best_g
+
+
+def test_joint_is_the_exact_argmax():
+    for seed in range(10):
+        dense = random_instance(seed)
+        plan = search(scores_from_dense(dense), 'joint')
+        combo, g = brute_force(dense)
+        assert plan.pose_indices == combo
+        assert plan.gain == pytest.approx(g, rel=1e-6)
+        assert plan.evaluated == 4 ** 3
+
+
+def test_joint_matches_the_reference_search():
+    dense = random_instance(42, arms=2, k=5)
+    plan = search(scores_from_dense(dense), 'joint')
+    combo, g = reference.reference_joint([dense['arm0'], dense['arm1']])
+    assert plan.pose_indices == combo
+    assert plan.gain == pytest.approx(g, rel=1e-6)
+
+
+def test_greedy_is_at_least_half_of_joint_and_usually_equal():
+    equal = 0
+    runs = 40
+    for seed in range(runs):
+        scores = scores_from_dense(random_instance(100 + seed))
+        joint = search(scores, 'joint')
+        greedy = search(scores, 'greedy')
+        assert greedy.gain >= 0.5 * joint.gain
+        assert greedy.gain <= joint.gain * (1 + 1e-9)
+        equal += greedy.pose_indices == joint.pose_indices
+        # Linear in the arms: sum k_i candidate gains evaluated, against prod k_i tuples.
+        assert greedy.evaluated == 3 * 4
+    assert equal > runs // 2  # 25 of 40 with these seeds
+
+
+def test_joint_is_at_least_independent_and_random():
+    for seed in range(15):
+        scores = scores_from_dense(random_instance(200 + seed))
+        joint = search(scores, 'joint')
+        for strategy in ('independent', 'random', 'greedy'):
+            other = search(scores, strategy, seed=seed)
+            assert joint.gain >= other.gain * (1 - 1e-9)
+            assert other.gain == pytest.approx(
+                tuple_gain(scores.views, [scores.first_view[a] + c
+                                          for a, c in zip(other.arms, other.pose_indices)]),
+                rel=1e-9)
+
+
+def test_independent_takes_each_arms_best_F():
+    dense = random_instance(7)
+    scores = scores_from_dense(dense)
+    plan = search(scores, 'independent')
+    assert plan.pose_indices == tuple(int(np.argmax(dense[a].sum(axis=1))) for a in dense)
+
+
+def test_overlap_makes_joint_differ_from_independent():
+    # Arm a: view 0 sees voxels 0-5 (6 bits), view 1 sees voxels 6-9 (4 bits).
+    # Arm b: view 0 sees voxels 0-5 too (6 bits), view 1 sees voxels 10-14 (5 bits).
+    # Independent: (0, 0), G = 6 (all overlap). Joint: (0, 1), G = 6 + 5 = 11.
+    # Greedy (a first): a takes 0 (6 > 4), then b's gains are 0 and 5: b takes 1, G = 11.
+    a = np.zeros((2, 15))
+    b = np.zeros((2, 15))
+    a[0, 0:6] = 1.0
+    a[1, 6:10] = 1.0
+    b[0, 0:6] = 1.0
+    b[1, 10:15] = 1.0
+    scores = scores_from_dense({'a': a, 'b': b})
+    ind = search(scores, 'independent')
+    assert (ind.pose_indices, ind.gain) == ((0, 0), pytest.approx(6.0))
+    joint = search(scores, 'joint')
+    assert (joint.pose_indices, joint.gain) == ((0, 1), pytest.approx(11.0))
+    greedy = search(scores, 'greedy')
+    assert (greedy.pose_indices, greedy.gain) == ((0, 1), pytest.approx(11.0))
+    # Arm order matters for greedy: b first takes 0, then a gains 0 or 4 and takes 1: G = 10.
+    greedy_ba = search(scores, 'greedy', arms=['b', 'a'])
+    assert greedy_ba.arms == ('b', 'a')
+    assert (greedy_ba.pose_indices, greedy_ba.gain) == ((0, 1), pytest.approx(10.0))
+
+
+def test_ties_go_to_the_lowest_index():
+    same = np.ones((3, 10))
+    scores = scores_from_dense({'a': same, 'b': same})
+    for strategy in ('joint', 'independent', 'greedy'):
+        assert search(scores, strategy).pose_indices == (0, 0)
+
+
+def test_joint_refused_above_the_limit():
+    scores = scores_from_dense(random_instance(1, arms=3, k=4))
+    with pytest.raises(SearchTooLarge, match='64 tuples exceeds joint_limit=63'):
+        search(scores, 'joint', joint_limit=63)
+    assert search(scores, 'joint', joint_limit=64).evaluated == 64
+    # Greedy needs no limit.
+    assert search(scores, 'greedy', joint_limit=1).evaluated == 12
+
+
+@pytest.mark.parametrize('strategy', STRATEGIES)
+def test_forbidden_pairs_are_respected(strategy):
+    for seed in range(8):
+        dense = random_instance(300 + seed, arms=2, k=4)
+        scores = scores_from_dense(dense)
+        free = search(scores, strategy, seed=seed)
+        # Forbid exactly what the unconstrained plan chose, and one more pair.
+        forbidden = parse_forbidden([('arm0', free.pose_indices[0], 'arm1', free.pose_indices[1]),
+                                     f'arm1:{(free.pose_indices[1] + 1) % 4}:arm0:0'])
+        plan = search(scores, strategy, seed=seed, forbidden=forbidden)
+        chosen = dict(zip(plan.arms, plan.pose_indices))
+        for f in forbidden:
+            assert not (chosen[f.arm_a] == f.pose_a and chosen[f.arm_b] == f.pose_b)
+        if strategy == 'joint':
+            combo, g = brute_force(dense, forbidden)
+            assert plan.pose_indices == combo
+            assert plan.gain == pytest.approx(g, rel=1e-6)
+
+
+@pytest.mark.parametrize('strategy', STRATEGIES)
+def test_a_plan_that_cannot_avoid_forbidden_pairs_says_so(strategy):
+    scores = scores_from_dense(random_instance(5, arms=2, k=2))
+    every = [ForbiddenPair('arm0', i, 'arm1', j) for i in range(2) for j in range(2)]
+    with pytest.raises(InfeasiblePlan, match='forbidden'):
+        search(scores, strategy, forbidden=every)
+    # With one pair left open, every strategy finds it.
+    plan = search(scores, strategy, forbidden=every[:3])
+    assert plan.pose_indices == (1, 1)
+
+
+def test_greedy_backtracks_around_forbidden_pairs():
+    # Arm 1 has one candidate; it is forbidden with arm 0's best. Greedy must still plan.
+    a = np.zeros((2, 6))
+    a[0, :4] = 1.0
+    a[1, 4:] = 1.0
+    b = np.zeros((1, 6))
+    b[0, 5] = 1.0
+    scores = scores_from_dense({'a': a, 'b': b})
+    plan = search(scores, 'greedy', forbidden=[ForbiddenPair('b', 0, 'a', 0)])
+    assert plan.pose_indices == (1, 0)
+
+
+def test_random_is_seeded_and_samples_the_allowed_tuples():
+    scores = scores_from_dense(random_instance(9, arms=2, k=3))
+    forbidden = [ForbiddenPair('arm0', 0, 'arm1', 0), ForbiddenPair('arm0', 1, 'arm1', 2)]
+    seen = {}
+    for seed in range(300):
+        p = search(scores, 'random', seed=seed, forbidden=forbidden)
+        assert p.pose_indices == search(scores, 'random', seed=seed,
+                                        forbidden=forbidden).pose_indices
+        seen[p.pose_indices] = seen.get(p.pose_indices, 0) + 1
+    assert (0, 0) not in seen and (1, 2) not in seen
+    assert len(seen) == 7  # every allowed tuple turns up
+    assert min(seen.values()) > 15  # roughly uniform: 300 / 7 = 43 each
+
+
+def test_unknown_strategy_and_arm():
+    scores = scores_from_dense(random_instance(1, arms=2, k=2))
+    with pytest.raises(ValueError, match='strategy'):
+        search(scores, 'best')
+    with pytest.raises(ValueError, match='unknown arm'):
+        search(scores, 'joint', arms=['arm0', 'nose'])
+    with pytest.raises(ValueError, match='once'):
+        search(scores, 'joint', arms=['arm0', 'arm0'])
+    with pytest.raises(ValueError):
+        parse_forbidden(['arm0:1:arm0:2'])
+    with pytest.raises(ValueError):
+        parse_forbidden([('arm0', 'x', 'arm1', 0)])
+
+
+def test_plan_views_end_to_end_on_a_random_map():
+    rng = np.random.default_rng(4)
+    grid = random_grid(rng)
+    candidates = {'left': random_views(rng, 3), 'right': random_views(rng, 3)}
+    plan = plan_views(grid, candidates, SMALL_CAM, 1.0, 'oa', 'joint', stride=2)
+    assert plan.arms == ('left', 'right')
+    assert set(plan.timings) >= {'cast', 'information', 'search', 'total'}
+    dense = {a: reference.reference_scores(grid, c, SMALL_CAM, 1.0, 'oa', stride=2)
+             for a, c in candidates.items()}
+    combo, g = reference.reference_joint(list(dense.values()))
+    assert plan.pose_indices == combo
+    assert plan.gain == pytest.approx(g, rel=1e-5)
+    for a in candidates:
+        np.testing.assert_allclose(plan.candidate_gains[a], dense[a].sum(axis=1), rtol=1e-5)
+    single = plan_views(grid, candidates, SMALL_CAM, 1.0, 've', 'greedy', arms=['right'],
+                        stride=2)
+    assert single.arms == ('right',)
+    assert single.pose_indices == (int(np.argmax(single.candidate_gains['right'])),)
