@@ -40,12 +40,13 @@ import numpy as np
 
 from nbv_mapping.camera import CameraIntrinsics, D435_848x480
 from nbv_mapping.geometry import matrix_to_pose, pose_distance, pose_to_matrix
+from nbv_planner.candidates import cell_candidates, generate_candidates
 from nbv_scene.scenes import (D435_MODEL, D435DepthModel, Overlap, Scene, Visibility,
-                              candidate_poses, observable, perturb_pose, raycaster,
+                              observable, perturb_pose, raycaster,
                               reference_points, scene_by_number, scene_iou)
 
 # Bump when anything that changes generated bags changes: the cache key includes it.
-GENERATOR_VERSION = 1
+GENERATOR_VERSION = 2
 
 # 2024-01-01T00:00:00Z: a fixed start keeps generated bags byte-for-byte reproducible.
 DEFAULT_START_NS = 1_704_067_200 * 10 ** 9
@@ -239,7 +240,8 @@ def sweep_poses(cell, count: int = 40, seed: int = 1) -> np.ndarray:
     """``count`` poses per arm of ``cell`` spread over its reach, (arms * count, 4, 4): the
     views of the paper's dense motion sequence, which define the reference model."""
     return np.concatenate([
-        candidate_poses(a.base, a.reach, count, cell.table_centre, seed + 7919 * i, a.min_reach)
+        generate_candidates(a.base, a.reach, count, cell.table_centre, seed + 7919 * i,
+                            min_reach=a.min_reach)
         for i, a in enumerate(cell.arms)])
 
 
@@ -503,7 +505,6 @@ class SceneBagRequest:
     def make(self, path: Path, cell=None) -> WriteSummary:
         """Write this bag at ``path`` for ``cell`` (default: the default CellConfig)."""
         from nbv_common.cell import CellConfig
-        from nbv_scene.scenes import cell_candidates
 
         cell = CellConfig.default() if cell is None else cell
         scene = scene_by_number(self.scene_number)
@@ -517,7 +518,6 @@ class SceneBagRequest:
     def key(self, cell=None) -> str:
         """Folder name in the cache: readable parameters plus a hash of everything."""
         from nbv_common.cell import CellConfig
-        from nbv_scene.scenes import cell_candidates
 
         cell = CellConfig.default() if cell is None else cell
         h = hashlib.sha256()

@@ -8,8 +8,8 @@ x right, y down); depth images are ``(H, W) float32`` metres along the optical a
 API (the mapping and planner helpers, the stand-in and the experiment use these):
 - :class:`PlacedObject`, :class:`Scene`; :func:`default_scenes` gives the 8 default scenes,
   numbered like the paper's by increasing IoU (overlap of what the two arms can observe);
-- :func:`candidate_poses` (one arm's candidate views over its reach, optical axes through the
-  table centre) and :func:`cell_candidates` (every arm of a ``CellConfig``);
+- candidate views come from :mod:`nbv_planner.candidates` (the one generator, which the
+  planner node uses too);
 - :func:`render_depth` (ray cast with ``open3d.t.geometry.RaycastingScene``, D435 noise from
   :class:`D435DepthModel`), :func:`perturb_pose` (camera pose error);
 - :func:`reference_points` (samples of the objects' surfaces, not the table),
@@ -200,100 +200,33 @@ def default_scenes() -> list[Scene]:
             P('potted_meat_can', -0.26, 0.08, 90.0), P('apple', 0.20, -0.15)),
             'a cracker box and a coffee can shading the area behind them from one arm'),
         Scene('scene4', (
-            P('cracker_box', -0.12, 0.14, 0.0), P('pitcher_base', 0.14, -0.13, 90.0),
-            P('master_chef_can', 0.10, 0.14), P('sugar_box', -0.14, -0.12, 0.0),
-            P('tomato_soup_can', 0.0, 0.0), P('gelatin_box', 0.26, 0.02, 45.0),
-            P('tuna_fish_can', -0.27, 0.0)),
-            'tall objects at the four corners of a square, small ones between them'),
-        Scene('scene5', (
             P('mustard_bottle', 0.0, 0.0, 30.0), P('tomato_soup_can', -0.15, 0.08),
             P('potted_meat_can', 0.15, 0.10, 60.0), P('pudding_box', -0.12, -0.13, 20.0),
             P('mug', 0.13, -0.12, 90.0), P('rubiks_cube', -0.28, -0.02, 10.0),
             P('tuna_fish_can', 0.29, -0.01)),
             'one bottle in the middle, medium objects around it'),
+        Scene('scene5', (
+            P('cracker_box', -0.12, 0.14, 0.0), P('pitcher_base', 0.14, -0.13, 90.0),
+            P('master_chef_can', 0.10, 0.14), P('sugar_box', -0.14, -0.12, 0.0),
+            P('tomato_soup_can', 0.0, 0.0), P('gelatin_box', 0.26, 0.02, 45.0),
+            P('tuna_fish_can', -0.27, 0.0)),
+            'tall objects at the four corners of a square, small ones between them'),
         Scene('scene6', (
             P('master_chef_can', -0.15, 0.0), P('sugar_box', 0.16, 0.0, 90.0, 'flat'),
             P('bowl', 0.0, 0.12), P('gelatin_box', 0.0, -0.12, 0.0, 'flat'),
             P('orange', 0.28, 0.12), P('foam_brick', -0.28, -0.12, 45.0)),
             'medium and low objects spread out'),
         Scene('scene7', (
-            P('cracker_box', -0.10, 0.0, 0.0, 'flat'), P('tuna_fish_can', 0.12, 0.10),
-            P('bowl', 0.14, -0.10), P('apple', -0.25, 0.15), P('rubiks_cube', 0.30, 0.02),
-            P('pudding_box', -0.26, -0.14, 60.0, 'flat')),
-            'low objects and boxes lying flat'),
-        Scene('scene8', (
             P('tuna_fish_can', -0.15, 0.05), P('bowl', 0.10, 0.0),
             P('foam_brick', -0.05, -0.16, 30.0), P('gelatin_box', 0.0, 0.17, 70.0, 'flat'),
             P('potted_meat_can', 0.30, -0.10, 0.0, 'side')),
             'a few low objects scattered over the table, little occlusion'),
+        Scene('scene8', (
+            P('cracker_box', -0.10, 0.0, 0.0, 'flat'), P('tuna_fish_can', 0.12, 0.10),
+            P('bowl', 0.14, -0.10), P('apple', -0.25, 0.15), P('rubiks_cube', 0.30, 0.02),
+            P('pudding_box', -0.26, -0.14, 60.0, 'flat')),
+            'low objects and boxes lying flat'),
     ]
-
-
-# ---- candidate views --------------------------------------------------------------------
-
-def candidate_poses(arm_base, reach: float, count: int = 10, target=(0.0, 0.0, 0.0),
-                    seed: int = 0, min_reach: float = 0.45, azimuth_range_deg: float = 45.0,
-                    elevation_deg: tuple[float, float] = (15.0, 60.0)) -> np.ndarray:
-    """``count`` camera poses of one arm, spread roughly evenly over its reach.
-
-    The camera positions lie between ``min_reach`` and ``reach`` [m] from ``target`` (the
-    table centre), on the arm's side of the table (azimuth within ``azimuth_range_deg`` of the
-    direction from the target to ``arm_base``), at an elevation above the target within
-    ``elevation_deg``; each optical axis passes through ``target`` (``look_at``, image y axis
-    down towards the table). Positions are picked by farthest-point sampling from seeded
-    uniform samples of that region, so the poses keep roughly equal distances.
-
-    Returns ``(count, 4, 4) float64`` T_world_cam (optical frame). Deterministic by seed.
-    """
-    base = np.asarray(arm_base, dtype=np.float64).reshape(-1)
-    tgt = np.asarray(target, dtype=np.float64).reshape(-1)
-    if base.shape != (3,) or tgt.shape != (3,):
-        raise ValueError(f'arm_base and target must be 3 numbers, got {arm_base!r}, {target!r}')
-    if not 0 < min_reach < reach:
-        raise ValueError(f'need 0 < min_reach < reach, got {min_reach}, {reach}')
-    if count < 1:
-        raise ValueError(f'count must be >= 1, got {count}')
-    lo_el, hi_el = (math.radians(e) for e in elevation_deg)
-    if not 0 <= lo_el < hi_el < math.pi / 2:
-        raise ValueError(f'elevation_deg must be (low, high) within [0, 90), got {elevation_deg}')
-    heading = base[:2] - tgt[:2]
-    if np.linalg.norm(heading) < 1e-9:
-        raise ValueError('arm_base must not stand above the target')
-    heading = math.atan2(heading[1], heading[0])
-    rng = np.random.default_rng(seed)
-    # Uniform in the region's volume: r^3 uniform, azimuth uniform, sin(elevation) uniform.
-    n = 4000
-    r = np.cbrt(rng.uniform(min_reach ** 3, reach ** 3, n))
-    az = heading + rng.uniform(-1.0, 1.0, n) * math.radians(azimuth_range_deg)
-    el = np.arcsin(rng.uniform(math.sin(lo_el), math.sin(hi_el), n))
-    pts = tgt + np.stack([r * np.cos(el) * np.cos(az), r * np.cos(el) * np.sin(az),
-                          r * np.sin(el)], axis=1)
-    chosen = [int(np.argmin(np.linalg.norm(pts - pts.mean(axis=0), axis=1)))]
-    dist = np.linalg.norm(pts - pts[chosen[0]], axis=1)
-    while len(chosen) < count:
-        nxt = int(np.argmax(dist))
-        chosen.append(nxt)
-        dist = np.minimum(dist, np.linalg.norm(pts - pts[nxt], axis=1))
-    return np.stack([look_at(pts[i], tgt) for i in chosen])
-
-
-def cell_candidates(cell: 'CellConfig', seed: int | None = None) -> dict[str, np.ndarray]:
-    """Candidate poses ``(k, 4, 4)`` of every arm of ``cell``, by arm name.
-
-    An arm with explicit ``candidate_poses`` keeps them; the others get
-    ``candidate_poses(base, reach, cell.candidate_count, cell.table_centre, ...)`` with a seed
-    derived from ``seed`` (default ``cell.candidate_seed``) and the arm's position in the list.
-    """
-    seed = cell.candidate_seed if seed is None else seed
-    out = {}
-    for index, arm in enumerate(cell.arms):
-        if arm.candidate_poses is not None:
-            out[arm.name] = np.asarray(arm.candidate_poses, dtype=np.float64)
-        else:
-            arm_seed = int(np.random.SeedSequence([seed, index]).generate_state(1)[0])
-            out[arm.name] = candidate_poses(arm.base, arm.reach, cell.candidate_count,
-                                            cell.table_centre, arm_seed, arm.min_reach)
-    return out
 
 
 # ---- ray casting --------------------------------------------------------------------------

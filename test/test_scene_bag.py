@@ -15,7 +15,8 @@ from nbv_scene.bagfiles import Recording
 from nbv_scene.scenebag import (BagMessages, SceneBagRequest, _image_mm, bundled_bag_path,
                                 depth_to_mm, load_scene_bag, mm_to_depth, restamp,
                                 scene_bag_path, write_scene_bag)
-from nbv_scene.scenes import PlacedObject, Scene, candidate_poses, render_depth
+from nbv_planner.candidates import generate_candidates as candidate_poses
+from nbv_scene.scenes import PlacedObject, Scene, render_depth
 
 SMALL = CameraIntrinsics.from_fov(96, 64, 87.0, 58.0)
 SMALL_CELL = {'camera.width': 96, 'camera.height': 64, 'camera.fx': SMALL.fx,
@@ -36,8 +37,8 @@ def _scene() -> Scene:
 
 
 def _candidates():
-    return {'left': candidate_poses((0, 0.75, 0), 0.85, 2, seed=1, min_reach=0.5),
-            'right': candidate_poses((0, -0.75, 0), 0.85, 3, seed=2, min_reach=0.5)}
+    return {'left': candidate_poses((0, 0.75, 0), 0.85, 2, (0, 0, 0), seed=1, min_reach=0.5),
+            'right': candidate_poses((0, -0.75, 0), 0.85, 3, (0, 0, 0), seed=2, min_reach=0.5)}
 
 
 def test_depth_mm_conversion_is_exact_and_keeps_no_return():

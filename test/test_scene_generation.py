@@ -7,9 +7,10 @@ import pytest
 from nbv_common.cell import CellConfig
 from nbv_mapping.camera import CameraIntrinsics, D435_848x480
 from nbv_mapping.geometry import look_at
-from nbv_scene.scenes import (D435DepthModel, PlacedObject, Scene, Visibility, candidate_poses,
-                              cell_candidates, default_scenes, observable, perturb_pose,
-                              reference_points, render_depth, scene_iou)
+from nbv_planner.candidates import cell_candidates
+from nbv_scene.scenes import (D435DepthModel, PlacedObject, Scene, Visibility, default_scenes,
+                              observable, perturb_pose, reference_points, render_depth,
+                              scene_iou)
 from nbv_scene.ycb import YCB_OBJECTS, box, cup, cylinder, lathe, sphere
 
 # A small camera keeps renders fast; same field of view as the D435.
@@ -92,25 +93,6 @@ def test_reference_points_are_deterministic_by_seed_and_lie_on_the_objects():
 
 
 # ---- candidate views ------------------------------------------------------------------------
-
-def test_candidate_poses_cover_the_reach_and_look_at_the_target():
-    base, target = np.array([0.0, 0.75, 0.0]), np.array([0.0, 0.0, 0.0])
-    poses = candidate_poses(base, 0.85, 10, target, seed=5, min_reach=0.5)
-    assert poses.shape == (10, 4, 4)
-    np.testing.assert_array_equal(poses, candidate_poses(base, 0.85, 10, target, 5, 0.5))
-    assert not np.array_equal(poses, candidate_poses(base, 0.85, 10, target, 6, 0.5))
-    eye = poses[:, :3, 3]
-    r = np.linalg.norm(eye - target, axis=1)
-    assert np.all((r >= 0.5 - 1e-9) & (r <= 0.85 + 1e-9))
-    assert np.all(eye[:, 1] > 0.0)                          # on the arm's side of the table
-    # The optical axis (z) passes through the target.
-    to_target = (target - eye) / r[:, None]
-    np.testing.assert_allclose(np.einsum('ij,ij->i', poses[:, :3, 2], to_target), 1.0,
-                               atol=1e-12)
-    # Spread: no two poses closer than a fifth of the region's size.
-    d = np.linalg.norm(eye[:, None] - eye[None], axis=2) + np.eye(10)
-    assert d.min() > 0.2 * (0.85 - 0.5 + 0.85)
-
 
 def test_cell_candidates_put_the_arms_on_opposite_sides():
     cands = cell_candidates(CellConfig.default())

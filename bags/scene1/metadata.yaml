@@ -5,8 +5,8 @@ rosbag2_bagfile_information:
     nbv.description: a wall of tall boxes across the table with small objects 
       hidden on both sides
     nbv.frames_per_pose: '2'
-    nbv.generator_version: '1'
-    nbv.iou: '0.3763'
+    nbv.generator_version: '2'
+    nbv.iou: '0.3525'
     nbv.objects: 
       cracker_box,bleach_cleanser,wood_block,pitcher_base,sugar_box,tomato_soup_can,tuna_fish_can,gelatin_box,mug,rubiks_cube,apple
     nbv.pose_error_deg: '0'
