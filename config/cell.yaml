@@ -57,3 +57,9 @@ nbv_launch:
   ros__parameters:
     nodes: [mapping_node, planner_node, executive_node, cell_standin]
     respawn: []
+
+# The bag-backed stand-in publishes the candidates it recorded; the planner takes those. On a
+# real cell set candidate_source: config (generated from arm.<name>.* or explicit poses).
+planner_node:
+  ros__parameters:
+    candidate_source: topic

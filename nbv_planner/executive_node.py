@@ -29,9 +29,8 @@ from nbv_mapping import convert
 from nbv_mapping.geometry import pose_distance
 from nbv_mapping.metrics import entropy, surface_coverage
 from nbv_planner.dispatch import Dispatcher
-
-CRITERIA = ('oa', 've', 'oa_legacy')
-STRATEGIES = ('joint', 'independent', 'greedy', 'random')
+from nbv_planner.information import CRITERIA
+from nbv_planner.strategies import STRATEGIES
 
 NODE_SPECS = (
     ParamSpec('max_views', 100, 'Largest T a goal may ask for', min=1, max=10000),
@@ -225,7 +224,8 @@ class ExecutiveNode(Node):
             raise StepFailed(f'view 1: arm {arm} publishes no camera pose on '
                              f"{self.cell.topic('camera_pose', arm)}")
         if poses is None or len(poses) == 0:
-            return -1 & 0xFFFFFFFF
+            raise StepFailed(f'view 1: arm {arm} has no candidates on '
+                             f"{self.cell.topic('candidates', arm)}")
         dists = [pose_distance(T, P)[0] for P in poses]
         return int(np.argmin(dists))
 
