@@ -1,0 +1,172 @@
+"""The closed loop end to end over DDS on the bundled scene bag.
+
+mapping_node, planner_node, executive_node and cell_standin run as separate processes (as
+`nbv launch` starts them); the test is the action client.
+"""
+from __future__ import annotations
+
+import threading
+
+import numpy as np
+import pytest
+import yaml
+
+from conftest import wait_for
+from nbv_common.cell import default_config_path
+
+pytestmark = pytest.mark.timeout(240)
+
+# Coverage after 6 views on bags/scene1 with joint OA planning: measured 0.8x-0.9x over seeds
+# (see the closing note of the closed-loop issue); scene 1 hides parts of the table behind a
+# wall of tall boxes, and the inside of objects is never observable, so the bound asks for
+# clearly more than two views give (about 0.6) without expecting the whole reference.
+MIN_COVERAGE_AFTER_6 = 0.75
+
+
+def _graph_config(tmp_path, travel_time=0.3, move_timeout=20.0, **executive):
+    doc = yaml.safe_load(default_config_path().read_text())
+    doc['cell_standin'] = {'ros__parameters': {'travel_time': travel_time,
+                                               'start_poses': [0, 0]}}
+    doc['executive_node'] = {'ros__parameters': {'move_timeout': move_timeout, **executive}}
+    doc['mapping_node'] = {'ros__parameters': {'map_dir': str(tmp_path / 'maps')}}
+    path = tmp_path / 'cell.yaml'
+    path.write_text(yaml.safe_dump(doc))
+    return path
+
+
+@pytest.fixture
+def graph(node_process, ros_client, tmp_path):
+    """Start the four nodes on a config; returns a function taking executive overrides."""
+    def start(**kwargs):
+        config = _graph_config(tmp_path, **kwargs)
+        procs = {name: node_process(name, params_files=[config])
+                 for name in ('mapping_node', 'planner_node', 'executive_node', 'cell_standin')}
+        for name in procs:
+            ros_client.wait_for_node(name, timeout=60)
+        return procs
+    return start
+
+
+class ActionRun:
+    """Sends one Reconstruct goal from the test client and collects feedback and result."""
+
+    def __init__(self, ros_client, views=6, criterion='oa', strategy='joint', seed=3):
+        from rclpy.action import ActionClient
+
+        from nbv_interfaces.action import Reconstruct
+
+        self.client = ActionClient(ros_client.node, Reconstruct, '/nbv/reconstruct')
+        wait_for(lambda: self.client.server_is_ready(), 60, what='the /nbv/reconstruct server')
+        self.feedback = []
+        self._lock = threading.Lock()
+        goal = Reconstruct.Goal(views=views, criterion=criterion, strategy=strategy, seed=seed)
+        send = self.client.send_goal_async(goal, feedback_callback=self._on_feedback)
+        wait_for(send.done, 20, what='goal acceptance')
+        self.handle = send.result()
+        assert self.handle.accepted
+        self.result_future = self.handle.get_result_async()
+
+    def _on_feedback(self, msg):
+        with self._lock:
+            self.feedback.append(msg.feedback)
+
+    def wait(self, timeout=180):
+        wait_for(self.result_future.done, timeout, what='the reconstruction result')
+        return self.result_future.result()
+
+
+def _targets_recorder(ros_client, arms):
+    from geometry_msgs.msg import PoseStamped
+
+    from nbv_common.qos import TARGET_QOS
+    from nbv_mapping.convert import pose_msg_to_matrix
+
+    seen = {arm: [] for arm in arms}
+    for arm in arms:
+        ros_client.node.create_subscription(
+            PoseStamped, f'/{arm}/target_pose',
+            lambda m, arm=arm: seen[arm].append(pose_msg_to_matrix(m.pose)), TARGET_QOS)
+    return seen
+
+
+def _candidates(ros_client, arms):
+    from geometry_msgs.msg import PoseArray
+
+    from nbv_common.qos import LATCHED_QOS
+    from nbv_mapping.convert import pose_array_to_matrices
+
+    sets = {}
+    for arm in arms:
+        ros_client.node.create_subscription(
+            PoseArray, f'/{arm}/candidates',
+            lambda m, arm=arm: sets.__setitem__(arm, pose_array_to_matrices(m)), LATCHED_QOS)
+    wait_for(lambda: len(sets) == len(arms), 20, what='candidate sets')
+    return sets
+
+
+def _latest_map(ros_client):
+    from nbv_common.qos import LATCHED_QOS
+    from nbv_interfaces.msg import VoxelMap
+
+    box = {}
+    ros_client.node.create_subscription(VoxelMap, '/nbv/map',
+                                        lambda m: box.__setitem__('map', m), LATCHED_QOS)
+    return box
+
+
+def test_six_views_follow_the_plans_and_reduce_entropy(graph, ros_client):
+    graph()
+    arms = ['left', 'right']
+    targets = _targets_recorder(ros_client, arms)
+    cands = _candidates(ros_client, arms)
+    run = ActionRun(ros_client, views=6)
+    wrapped = run.wait()
+    result = wrapped.result
+    assert result.success, result.message
+    assert len(result.entropy) == 6 and len(run.feedback) == 6
+    assert [f.view for f in run.feedback] == [1, 2, 3, 4, 5, 6]
+    # Views 2..6 moved the arms to the planned poses: every target sent is the candidate the
+    # plan chose (the feedback carries the plan's pose indices).
+    for arm_i, arm in enumerate(arms):
+        assert len(targets[arm]) == 5, f'{arm}: {len(targets[arm])} targets'
+        for k, fb in enumerate(run.feedback[1:]):
+            assert list(fb.arms) == arms
+            planned = cands[arm][fb.pose_indices[arm_i]]
+            np.testing.assert_allclose(targets[arm][k], planned, atol=1e-6)
+    # Without pose error every view adds information: entropy strictly falls.
+    h = np.array(result.entropy)
+    assert np.all(np.diff(h) < 0), h
+    c = np.array(result.coverage)
+    assert np.all(c >= 0) and c[-1] >= MIN_COVERAGE_AFTER_6, c
+    assert result.map_path.endswith('.npz') or result.map_path
+
+
+def test_cancel_keeps_the_map_consistent_and_a_new_goal_succeeds(graph, ros_client):
+    graph()
+    box = _latest_map(ros_client)
+    run = ActionRun(ros_client, views=6)
+    wait_for(lambda: len(run.feedback) >= 2, 120, what='two views')
+    cancel = run.handle.cancel_goal_async()
+    wait_for(cancel.done, 20, what='cancel answer')
+    wrapped = run.wait()
+    from action_msgs.msg import GoalStatus
+    assert wrapped.status == GoalStatus.STATUS_CANCELED
+    done = len(wrapped.result.entropy)
+    assert 2 <= done < 6
+    # The map holds exactly the views taken: two arms per view.
+    wait_for(lambda: 'map' in box and box['map'].frames_fused == 2 * done, 20,
+             what=f'the map of {done} views')
+    second = ActionRun(ros_client, views=2, seed=5).wait()
+    assert second.result.success, second.result.message
+    assert box['map'].frames_fused == 2 * (done + 2)
+
+
+def test_an_arm_that_never_arrives_fails_the_goal_cleanly(graph, ros_client):
+    graph(travel_time=600.0, move_timeout=3.0)
+    run = ActionRun(ros_client, views=3)
+    wrapped = run.wait(timeout=60)
+    result = wrapped.result
+    assert not result.success
+    assert 'view 2: dispatch' in result.message and 'did not arrive within 3 s' in result.message
+    assert 'arm left' in result.message or 'arm right' in result.message
+    assert len(result.entropy) == 1
