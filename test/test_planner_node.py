@@ -1,10 +1,13 @@
 """The planner node over DDS: /nbv/plan answers, errors as answers, 20 concurrent callers,
 candidates published or taken from topics, markers."""
+from pathlib import Path
+import tempfile
+
 import numpy as np
 import pytest
 import yaml
 
-from conftest import wait_for
+from conftest import wait_for, write_params
 from nbv_common.cell import CellConfig, default_config_path, flatten, resolve_values
 from nbv_planner.candidates import cell_candidates
 from nbv_planner.strategies import ForbiddenPair, plan_views
@@ -36,8 +39,10 @@ def scene_grid(cell: CellConfig, revision: int = 7):
 
 
 def start_planner(node_process, **params):
-    merged = {'ray_stride': STRIDE, **CELL, **params}
-    return node_process('planner_node', params_files=[default_config_path()], params=merged)
+    merged = {'ray_stride': STRIDE, **CELL, 'candidate_source': 'config', **params}
+    # Under the node's own name, so that it wins over the default config's planner section.
+    own = write_params(Path(tempfile.mkdtemp()) / 'planner.yaml', 'planner_node', merged)
+    return node_process('planner_node', params_files=[default_config_path(), own])
 
 
 def publish_map(ros_client, grid, cell):
