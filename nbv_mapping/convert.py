@@ -1,0 +1,334 @@
+"""The one boundary between ROS messages and the core's arrays.
+
+Every conversion of Image, CameraInfo, Pose / PoseStamped / PoseArray, PointCloud2 and VoxelMap to
+numpy (and back) lives here, so that nodes and tools read a message once and then work in numpy.
+Input checks raise :class:`ConversionError` (a ValueError) with the reason; callers count and
+log rejections by that reason.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from builtin_interfaces.msg import Time
+from geometry_msgs.msg import Pose, PoseArray, PoseStamped
+from nbv_interfaces.msg import VoxelMap
+from sensor_msgs.msg import CameraInfo, Image, PointCloud2, PointField
+
+from nbv_mapping.camera import CameraIntrinsics
+from nbv_mapping.geometry import matrix_to_quaternion, quaternion_to_matrix
+from nbv_mapping.grid import SensorModel, VoxelGrid
+
+
+class ConversionError(ValueError):
+    """A message that cannot be turned into the core's arrays; ``reason`` is a short key.
+
+    Attributes:
+        reason: a stable, short word for counting rejections (e.g. 'encoding', 'size').
+    """
+
+    def __init__(self, reason: str, message: str) -> None:
+        super().__init__(message)
+        self.reason = reason
+
+
+# Depth encodings we read: bytes per pixel and the numpy dtype (little-endian).
+DEPTH_ENCODINGS = {'16UC1': (2, np.dtype('<u2')), 'mono16': (2, np.dtype('<u2')),
+                   '32FC1': (4, np.dtype('<f4'))}
+
+
+# ---- depth images ---------------------------------------------------------------------------
+def image_to_depth(msg: Image, intrinsics: CameraIntrinsics | None = None) -> np.ndarray:
+    """A depth Image -> (H, W) float32 depth [m], no return as 0 / NaN / +-inf.
+
+    16UC1 (and mono16) is millimetres with 0 = no return (REP 118); 32FC1 is metres where NaN and
+    +-inf mean no return (REP 117) and a negative finite value is invalid.
+
+    Raises ConversionError (reason 'encoding', 'size', 'step', 'data_length', 'camera_info' or
+    'negative_depth').
+    """
+    if msg.encoding not in DEPTH_ENCODINGS:
+        raise ConversionError('encoding', f'unsupported depth encoding {msg.encoding!r}; '
+                              f'expected one of {", ".join(DEPTH_ENCODINGS)}')
+    bpp, dtype = DEPTH_ENCODINGS[msg.encoding]
+    height, width, step = int(msg.height), int(msg.width), int(msg.step)
+    if height < 1 or width < 1:
+        raise ConversionError('size', f'image size must be positive, got {width}x{height}')
+    if step < width * bpp:
+        raise ConversionError('step', f'step {step} is smaller than width x bytes per pixel '
+                              f'= {width} x {bpp} = {width * bpp}')
+    data = msg.data
+    n = len(data)
+    if n != step * height:
+        raise ConversionError('data_length', f'data holds {n} bytes, step x height = '
+                              f'{step} x {height} = {step * height}')
+    if intrinsics is not None and (width, height) != (intrinsics.width, intrinsics.height):
+        raise ConversionError('camera_info', f'image is {width}x{height} but camera_info says '
+                              f'{intrinsics.width}x{intrinsics.height}')
+    raw = np.frombuffer(data, dtype=np.uint8)
+    rows = raw.reshape(height, step)[:, :width * bpp]
+    big = bool(msg.is_bigendian)
+    pixels = np.ascontiguousarray(rows).view(dtype.newbyteorder('>') if big else dtype)
+    pixels = pixels.reshape(height, width)
+    if dtype.kind == 'u':
+        return pixels.astype(np.float32) / np.float32(1000.0)
+    depth = pixels.astype(np.float32)
+    if np.any(np.isfinite(depth) & (depth < 0)):
+        raise ConversionError('negative_depth',
+                              '32FC1 depth holds negative values; no return is NaN or +-inf')
+    return depth
+
+
+def depth_to_image(depth: np.ndarray, frame_id: str, stamp: Time, encoding: str = '16UC1'
+                   ) -> Image:
+    """(H, W) depth [m] -> Image in 16UC1 (mm, rounded; no return -> 0) or 32FC1 (m)."""
+    depth = np.asarray(depth, dtype=np.float64)
+    if depth.ndim != 2:
+        raise ValueError(f'depth must be (H, W), got shape {depth.shape}')
+    if encoding == '16UC1':
+        valid = np.isfinite(depth) & (depth > 0)
+        mm = np.where(valid, np.round(depth * 1000.0), 0.0)
+        pixels = np.clip(mm, 0, 65535).astype('<u2')
+    elif encoding == '32FC1':
+        pixels = depth.astype('<f4')
+    else:
+        raise ValueError(f"encoding must be '16UC1' or '32FC1', got {encoding!r}")
+    msg = Image()
+    msg.header.frame_id = frame_id
+    msg.header.stamp = stamp
+    msg.height, msg.width = int(depth.shape[0]), int(depth.shape[1])
+    msg.encoding = encoding
+    msg.is_bigendian = 0
+    msg.step = int(msg.width * pixels.itemsize)
+    msg.data = pixels.tobytes()
+    return msg
+
+
+# ---- camera info ---------------------------------------------------------------------------
+def camera_info_to_intrinsics(msg: CameraInfo) -> CameraIntrinsics:
+    """CameraInfo (its K and size; the image is rectified) -> CameraIntrinsics.
+
+    Raises ConversionError (reason 'camera_info') for a non-finite K, fx or fy <= 0, or a zero
+    image size.
+    """
+    K = np.asarray(msg.k, dtype=np.float64).reshape(-1)
+    if K.size != 9 or not np.all(np.isfinite(K)):
+        raise ConversionError('camera_info', f'K must be 9 finite numbers, got {K.tolist()}')
+    fx, fy, cx, cy = K[0], K[4], K[2], K[5]
+    if not (fx > 0 and fy > 0):
+        raise ConversionError('camera_info', f'K needs fx > 0 and fy > 0, got fx={fx}, fy={fy}')
+    if int(msg.width) < 1 or int(msg.height) < 1:
+        raise ConversionError('camera_info', f'camera_info size must be positive, got '
+                              f'{msg.width}x{msg.height}')
+    return CameraIntrinsics(int(msg.width), int(msg.height), float(fx), float(fy), float(cx),
+                            float(cy))
+
+
+def intrinsics_to_camera_info(intrinsics: CameraIntrinsics, frame_id: str, stamp: Time
+                              ) -> CameraInfo:
+    """CameraIntrinsics -> CameraInfo of a rectified image (plumb_bob, zero distortion)."""
+    msg = CameraInfo()
+    msg.header.frame_id = frame_id
+    msg.header.stamp = stamp
+    msg.width, msg.height = int(intrinsics.width), int(intrinsics.height)
+    msg.distortion_model = 'plumb_bob'
+    msg.d = [0.0] * 5
+    msg.k = intrinsics.K.reshape(-1).tolist()
+    msg.r = np.eye(3).reshape(-1).tolist()
+    P = np.zeros((3, 4))
+    P[:, :3] = intrinsics.K
+    msg.p = P.reshape(-1).tolist()
+    return msg
+
+
+# ---- poses -----------------------------------------------------------------------------------
+def pose_msg_to_matrix(pose: Pose) -> np.ndarray:
+    """geometry_msgs/Pose -> (4, 4) float64 transform (the quaternion is normalised).
+
+    Raises ConversionError (reason 'pose') for a non-finite position or a zero or non-finite
+    quaternion.
+    """
+    p, q = pose.position, pose.orientation
+    t = np.array([p.x, p.y, p.z], dtype=np.float64)
+    quat = np.array([q.x, q.y, q.z, q.w], dtype=np.float64)
+    if not np.all(np.isfinite(t)):
+        raise ConversionError('pose', f'position must be finite, got {t.tolist()}')
+    if not np.all(np.isfinite(quat)) or float(np.linalg.norm(quat)) < 1e-9:
+        raise ConversionError('pose', f'orientation must be a finite non-zero quaternion, got '
+                              f'{quat.tolist()}')
+    T = np.eye(4)
+    T[:3, :3] = quaternion_to_matrix(quat)
+    T[:3, 3] = t
+    return T
+
+
+def pose_stamped_to_matrix(msg: PoseStamped, frame_id: str | None = None) -> np.ndarray:
+    """PoseStamped -> (4, 4); with ``frame_id``, a pose in another frame is refused
+    (ConversionError reason 'frame')."""
+    if frame_id is not None and msg.header.frame_id not in (frame_id, ''):
+        raise ConversionError('frame', f'pose is in frame {msg.header.frame_id!r}, expected '
+                              f'{frame_id!r}')
+    return pose_msg_to_matrix(msg.pose)
+
+
+def matrix_to_pose_msg(T: np.ndarray) -> Pose:
+    """(4, 4) rigid transform -> geometry_msgs/Pose."""
+    T = np.asarray(T, dtype=np.float64)
+    if T.shape != (4, 4) or not np.all(np.isfinite(T)):
+        raise ValueError(f'T must be a finite (4, 4) matrix, got shape {T.shape}')
+    q = matrix_to_quaternion(T[:3, :3])
+    pose = Pose()
+    pose.position.x, pose.position.y, pose.position.z = (float(v) for v in T[:3, 3])
+    (pose.orientation.x, pose.orientation.y, pose.orientation.z,
+     pose.orientation.w) = (float(v) for v in q)
+    return pose
+
+
+def matrix_to_pose_stamped(T: np.ndarray, frame_id: str, stamp: Time) -> PoseStamped:
+    msg = PoseStamped()
+    msg.header.frame_id = frame_id
+    msg.header.stamp = stamp
+    msg.pose = matrix_to_pose_msg(T)
+    return msg
+
+
+def pose_array_to_matrices(msg: PoseArray) -> np.ndarray:
+    """PoseArray -> (k, 4, 4) float64 (k may be 0); ConversionError for any bad pose."""
+    out = np.zeros((len(msg.poses), 4, 4))
+    for i, pose in enumerate(msg.poses):
+        try:
+            out[i] = pose_msg_to_matrix(pose)
+        except ConversionError as err:
+            raise ConversionError(err.reason, f'pose {i}: {err}') from err
+    return out
+
+
+def matrices_to_pose_array(poses: np.ndarray, frame_id: str, stamp: Time) -> PoseArray:
+    """(k, 4, 4) transforms -> PoseArray (index = pose index)."""
+    poses = np.asarray(poses, dtype=np.float64).reshape(-1, 4, 4)
+    msg = PoseArray()
+    msg.header.frame_id = frame_id
+    msg.header.stamp = stamp
+    msg.poses = [matrix_to_pose_msg(T) for T in poses]
+    return msg
+
+
+# ---- point clouds ----------------------------------------------------------------------------
+_XYZ = ('x', 'y', 'z')
+
+
+def pointcloud2_to_points(msg: PointCloud2) -> np.ndarray:
+    """PointCloud2 with float32 x, y, z fields -> (N, 3) float64 points (NaN points dropped).
+
+    Other fields are ignored; big-endian clouds are read as such. Raises ConversionError
+    (reason 'pointcloud') for missing or non-float32 x/y/z fields or inconsistent sizes.
+    """
+    fields = {f.name: f for f in msg.fields}
+    for name in _XYZ:
+        f = fields.get(name)
+        if f is None or f.datatype != PointField.FLOAT32 or f.count not in (0, 1):
+            raise ConversionError('pointcloud', f'PointCloud2 needs a float32 field {name!r}; '
+                                  f'has {sorted(fields)}')
+    width, height = int(msg.width), int(msg.height)
+    step, row_step = int(msg.point_step), int(msg.row_step)
+    n = width * height
+    if n == 0:
+        return np.zeros((0, 3))
+    if step < 12 or row_step < width * step or len(msg.data) != row_step * height:
+        raise ConversionError('pointcloud', f'PointCloud2 sizes disagree: {width}x{height} '
+                              f'points, point_step {step}, row_step {row_step}, '
+                              f'{len(msg.data)} bytes')
+    for name in _XYZ:
+        if fields[name].offset + 4 > step:
+            raise ConversionError('pointcloud', f'field {name!r} lies outside point_step {step}')
+    dtype = np.dtype({'names': list(_XYZ), 'formats': ['>f4' if msg.is_bigendian else '<f4'] * 3,
+                      'offsets': [fields[c].offset for c in _XYZ], 'itemsize': step})
+    raw = np.frombuffer(msg.data, dtype=np.uint8).reshape(height, row_step)[:, :width * step]
+    rec = np.ascontiguousarray(raw).view(dtype).reshape(-1)
+    pts = np.stack([rec[c].astype(np.float64) for c in _XYZ], axis=1)
+    return pts[np.all(np.isfinite(pts), axis=1)]
+
+
+def points_to_pointcloud2(points: np.ndarray, frame_id: str, stamp: Time) -> PointCloud2:
+    """(N, 3) points -> an unorganised, dense PointCloud2 with float32 x, y, z."""
+    pts = np.ascontiguousarray(np.asarray(points, dtype='<f4').reshape(-1, 3))
+    msg = PointCloud2()
+    msg.header.frame_id = frame_id
+    msg.header.stamp = stamp
+    msg.height, msg.width = 1, int(pts.shape[0])
+    msg.fields = [PointField(name=c, offset=4 * i, datatype=PointField.FLOAT32, count=1)
+                  for i, c in enumerate(_XYZ)]
+    msg.is_bigendian = False
+    msg.point_step = 12
+    msg.row_step = 12 * msg.width
+    msg.data = pts.tobytes()
+    msg.is_dense = True
+    return msg
+
+
+# ---- voxel maps ------------------------------------------------------------------------------
+def _shortest_float32(value: float) -> float:
+    """The float64 with the shortest decimal that rounds to the same float32 (0.01 -> 0.01)."""
+    return float(str(np.float32(value)))
+
+
+def _probability(log_odds: float) -> float:
+    """The probability whose float32 log-odds is ``log_odds``, as the shortest decimal that
+    maps back to it (so a configured 0.7 comes back as 0.7, not 0.70000000x)."""
+    target = np.float32(log_odds)
+    exact = 1.0 / (1.0 + math.exp(-float(log_odds)))
+    for digits in range(1, 10):
+        p = float(f'{exact:.{digits}g}')
+        if 0.0 < p < 1.0 and np.float32(math.log(p / (1.0 - p))) == target:
+            return p
+    return exact
+
+
+def grid_to_voxelmap(grid: VoxelGrid, frame_id: str, stamp: Time, revision: int | None = None
+                     ) -> VoxelMap:
+    """VoxelGrid -> VoxelMap (``revision`` overrides the grid's when given)."""
+    sm = grid.sensor_model
+    msg = VoxelMap()
+    msg.header.frame_id = frame_id
+    msg.header.stamp = stamp
+    msg.resolution = float(grid.resolution)
+    msg.origin.x, msg.origin.y, msg.origin.z = (float(v) for v in grid.origin)
+    msg.size_x, msg.size_y, msg.size_z = (int(n) for n in grid.size)
+    msg.log_odds = grid.flat  # float32 already: assigned without a per-element check
+    msg.clamp_min = float(np.float32(sm.l_min))
+    msg.clamp_max = float(np.float32(sm.l_max))
+    msg.frames_fused = int(grid.frames_fused)
+    msg.revision = int(grid.revision if revision is None else revision)
+    msg.hit = float(np.float32(sm.l_hit))
+    msg.miss = float(np.float32(sm.l_miss))
+    msg.occupied_threshold = float(np.float32(sm.l_occupied))
+    return msg
+
+
+def voxelmap_to_grid(msg: VoxelMap, copy: bool = True) -> VoxelGrid:
+    """VoxelMap -> VoxelGrid, the exact inverse of :func:`grid_to_voxelmap`.
+
+    The resolution and the sensor model travel as float32; they come back as the shortest
+    decimal of that float32 (a configured 0.01 or 0.7 returns exactly). ``copy=False`` shares
+    the message's buffer (read-only use). Raises ConversionError (reason 'voxelmap') for a
+    size mismatch or invalid geometry.
+    """
+    size = (int(msg.size_x), int(msg.size_y), int(msg.size_z))
+    n = size[0] * size[1] * size[2]
+    values = np.frombuffer(msg.log_odds, dtype=np.float32) if len(msg.log_odds) else \
+        np.zeros(0, dtype=np.float32)
+    if values.size != n or n == 0:
+        raise ConversionError('voxelmap', f'VoxelMap holds {values.size} values, size {size} '
+                              f'needs {n}')
+    try:
+        model = SensorModel(p_hit=_probability(msg.hit), p_miss=_probability(msg.miss),
+                            p_clamp_min=_probability(msg.clamp_min),
+                            p_clamp_max=_probability(msg.clamp_max),
+                            p_occupied=_probability(msg.occupied_threshold))
+        grid = VoxelGrid(np.array([msg.origin.x, msg.origin.y, msg.origin.z]), size,
+                         _shortest_float32(msg.resolution), model,
+                         values.copy() if copy else values, int(msg.revision),
+                         int(msg.frames_fused))
+    except (ValueError, OverflowError) as err:
+        raise ConversionError('voxelmap', f'VoxelMap is not a valid grid: {err}') from err
+    return grid

@@ -1,0 +1,317 @@
+"""The numba kernels of :mod:`nbv_mapping.fusion` (see its docstring for the method).
+
+The kernels run in float32 (twice the vector lanes of float64) without Python's division check
+(error_model='numpy'); loops index from 0 so that numba drops negative-index wraparound and
+LLVM compiles them to vector code. All are single-threaded.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+_F32 = np.float32
+# Fast-math flags for the miss pass: reciprocal and contraction only, no assumptions about
+# NaN or infinity (the pass compares against a large finite "never" depth instead).
+_MISS_MATH = {'arcp', 'contract', 'afn', 'nsz'}
+_NEVER = np.float32(3.0e38)
+
+
+@njit(cache=True, error_model='numpy')
+def world_points(depth, a_cols, b_rows, T, out):
+    """(H, W, 3) float32 world return points (no validity test)."""
+    height, width = depth.shape
+    t00, t01, t02, t03 = T[0, 0], T[0, 1], T[0, 2], T[0, 3]
+    t10, t11, t12, t13 = T[1, 0], T[1, 1], T[1, 2], T[1, 3]
+    t20, t21, t22, t23 = T[2, 0], T[2, 1], T[2, 2], T[2, 3]
+    for v in range(height):
+        b = b_rows[v]
+        g0, g1, g2 = t01 * b + t02, t11 * b + t12, t21 * b + t22
+        for u in range(width):
+            d = depth[v, u]
+            a = a_cols[u]
+            out[v, u, 0] = t03 + d * (t00 * a + g0)
+            out[v, u, 1] = t13 + d * (t10 * a + g1)
+            out[v, u, 2] = t23 + d * (t20 * a + g2)
+
+
+@njit(cache=True, error_model='numpy', fastmath={'nsz', 'contract'})
+def _stamp_hits(depth, a_cols, a_sq, b_rows, T, nx, ny, nz, limit, stamps, stamp, hit_list,
+                returns):
+    """Stamp the voxel holding each return within range, listing it once in ``hit_list``, and
+    copy the returns into ``returns`` (H * W, no return -> 0); return (returns, voxels listed,
+    negative finite depths seen).
+
+    ``T`` maps optical-frame points to grid coordinates (world, shifted to the grid origin and
+    divided by the resolution), so a return's voxel is the floor of its coordinates. Each row
+    is computed branch-free (vector code), then stamped in order, so that a voxel holding many
+    returns is listed once; pixels without a hit point at the spare last slot of ``stamps``,
+    stamped beforehand.
+    """
+    height, width = depth.shape
+    dummy = _F32(nx * ny * nz)
+    zero, one, inf = _F32(0.0), _F32(1.0), _F32(np.inf)
+    nxf, nyf, nzf, nxyf = _F32(nx), _F32(ny), _F32(nz), _F32(nx * ny)
+    t00, t01, t02, t03 = T[0, 0], T[0, 1], T[0, 2], T[0, 3]
+    t10, t11, t12, t13 = T[1, 0], T[1, 1], T[1, 2], T[1, 3]
+    t20, t21, t22, t23 = T[2, 0], T[2, 1], T[2, 2], T[2, 3]
+    slots = np.empty(width, dtype=np.int32)
+    stamps[nx * ny * nz] = stamp
+    valid = 0
+    listed = 0
+    negative = 0
+    for v in range(height):
+        b = b_rows[v]
+        g0, g1, g2 = t01 * b + t02, t11 * b + t12, t21 * b + t22
+        bb1 = b * b + one
+        row_valid = 0
+        row_negative = 0
+        base = v * width
+        for u in range(width):
+            d = depth[v, u]
+            returned = (d > zero) & (d < inf)  # 0, NaN, -inf, +inf: no return
+            row_valid += returned
+            row_negative += (d < zero) & (d > -inf)
+            returns[base + u] = d if returned else zero
+            a = a_cols[u]
+            f0 = t03 + d * (t00 * a + g0)
+            f1 = t13 + d * (t10 * a + g1)
+            f2 = t23 + d * (t20 * a + g2)
+            # |ray (a, b, 1)|^2 = a^2 + b^2 + 1: the range test needs no rotation.
+            ok = (returned & (d * d * (a_sq[u] + bb1) <= limit) & (f0 >= zero) & (f1 >= zero)
+                  & (f2 >= zero) & (f0 < nxf) & (f1 < nyf) & (f2 < nzf))
+            # The flat index in float32 (exact below 2^24 voxels): AVX2 has no int64 multiply.
+            flat = np.floor(f0) + nxf * np.floor(f1) + nxyf * np.floor(f2)
+            slots[u] = np.int32(flat if ok else dummy)
+        valid += row_valid
+        negative += row_negative
+        for u in range(width):
+            slot = slots[u]
+            if stamps[slot] != stamp:  # rare: the first return in this voxel
+                stamps[slot] = stamp
+                hit_list[listed] = slot
+                listed += 1
+    return valid, listed, negative
+
+
+@njit(cache=True, error_model='numpy')
+def _apply_hits(log_odds, hit_list, listed, l_hit, l_max):
+    """One hit for each listed voxel; return (hits, changed)."""
+    flat = log_odds.reshape(-1)
+    changed = 0
+    for i in range(listed):
+        s = hit_list[i]
+        old = flat[s]
+        new = min(old + l_hit, l_max)
+        flat[s] = new
+        changed += new != old
+    return listed, changed
+
+
+@njit(cache=True, error_model='numpy')
+def _max_down(src, sw, sh, dst):
+    """dst (ceil(sh/2) x ceil(sw/2)) = max of each 2 x 2 tile of src (sh x sw, flat)."""
+    w = (sw + 1) // 2
+    h = (sh + 1) // 2
+    pairs = sw // 2
+    for v in range(h):
+        r0 = 2 * v * sw
+        r1 = r0 + sw if 2 * v + 1 < sh else r0  # an odd last row pairs with itself
+        out = v * w
+        for u in range(pairs):
+            dst[out + u] = max(max(src[r0 + 2 * u], src[r0 + 2 * u + 1]),
+                               max(src[r1 + 2 * u], src[r1 + 2 * u + 1]))
+        if pairs < w:  # an odd last column
+            dst[out + pairs] = max(src[r0 + sw - 1], src[r1 + sw - 1])
+
+
+@njit(cache=True, error_model='numpy')
+def _max_3x3(src, w, h, dst, row):
+    """dst = max over the 3 x 3 neighbourhood (clipped at the border) of src (h x w, flat)."""
+    for v in range(h):
+        up = (v - 1) * w if v > 0 else v * w
+        down = (v + 1) * w if v + 1 < h else v * w
+        mid = v * w
+        for u in range(w):
+            row[u] = max(max(src[up + u], src[mid + u]), src[down + u])
+        dst[mid] = max(row[0], row[1]) if w > 1 else row[0]
+        for u in range(w - 2):
+            dst[mid + u + 1] = max(max(row[u], row[u + 1]), row[u + 2])
+        if w > 1:
+            dst[mid + w - 1] = max(row[w - 2], row[w - 1])
+
+
+@njit(cache=True, error_model='numpy')
+def _build_footprints(width, height, lookup, offsets, widths, heights, coarse, coarse_offsets,
+                      row):
+    """Given level 0 of ``lookup`` (the returns, no return -> 0), fill level k >= 1: the 3 x 3
+    dilation of the max-of-2^k-tiles image, which ``coarse`` holds (at ``coarse_offsets``)."""
+    src = lookup[:height * width]
+    sw, sh = width, height
+    for k in range(1, offsets.size):
+        w, h = widths[k], heights[k]
+        tiles = coarse[coarse_offsets[k]:coarse_offsets[k] + w * h]
+        _max_down(src, sw, sh, tiles)
+        _max_3x3(tiles, w, h, lookup[offsets[k]:offsets[k] + w * h], row)
+        src, sw, sh = tiles, w, h
+
+
+@njit(cache=True, inline='always', error_model='numpy')
+def _bounded(x):
+    """x limited to +-1e9, so that floor / ceil of a near-division by zero stay integers."""
+    return min(max(x, -1e9), 1e9)
+
+
+@njit(cache=True, inline='always', error_model='numpy')
+def _clip(a, b, lo, hi):
+    """Narrow [lo, hi) to the integers i with a + b * i >= 0."""
+    if b > 0.0:
+        lo = max(lo, math.ceil(_bounded(-a / b)))
+    elif b < 0.0:
+        hi = min(hi, math.floor(_bounded(-a / b)) + 1)
+    elif a < 0.0:
+        hi = lo
+    return lo, hi
+
+
+@njit(cache=True, inline='always', error_model='numpy')
+def _clip_ball(px, py, pz, sx, sy, sz, limit, lo, hi):
+    """Narrow [lo, hi) to the i with |p + i s|^2 <= limit (a line meets a ball in a segment)."""
+    if limit == np.inf:
+        return lo, hi
+    qa = sx * sx + sy * sy + sz * sz
+    qb = 2.0 * (px * sx + py * sy + pz * sz)
+    qc = px * px + py * py + pz * pz - limit
+    disc = qb * qb - 4.0 * qa * qc
+    if disc < 0.0:
+        return lo, lo
+    root = math.sqrt(disc)
+    return (max(lo, math.ceil(_bounded((-qb - root) / (2.0 * qa)))),
+            min(hi, math.floor(_bounded((-qb + root) / (2.0 * qa))) + 1))
+
+
+@njit(cache=True, inline='always', error_model='numpy')
+def _level_at(z, levels):
+    """The pyramid level a voxel at depth z reads: the finest whose window fits its footprint."""
+    k = 0
+    for i in range(1, levels.shape[0]):
+        if z <= levels[i, 3]:
+            k = i
+    return k
+
+
+@njit(cache=True, error_model='numpy', fastmath=_MISS_MATH)
+def _apply_misses(log_odds, lookup, levels, iota, width, height, fx, fy, cx, cy, A, origin,
+                  res, limit, margin, foot, stamps, stamp, l_miss, l_min):
+    """A miss for each seen, unstamped voxel with a return behind it; return (misses, changed).
+
+    A voxel (centre (x, y, z) in the optical frame) is seen when z > 0, it lies within max range
+    (``limit`` is its square) and its footprint square of half-width ``foot`` [m] overlaps the
+    image; it is missed when the deepest return of its footprint window lies more than
+    ``margin`` [m] behind its centre. ``levels`` (float32, one row per pyramid level k): the
+    level's offset in ``lookup``, its width, 2^-k, and the largest depth that reads it.
+    ``iota`` is 0, 1, 2, ... as float32.
+
+    Along a row of voxels the camera coordinates are linear in the voxel index, so "seen" is an
+    interval (five half-lines and a ball), and the pyramid level changes at most at a few
+    points: the vector loop runs over runs of constant level with no tests at all.
+    """
+    nz, ny, nx = log_odds.shape
+    sx, sy, sz = A[0, 0] * res, A[1, 0] * res, A[2, 0] * res
+    cu, cv = cx + 0.5, cy + 0.5
+    eu, ev = fx * foot, fy * foot
+    # float32 copies of everything the vector loop touches (a float64 operand would promote).
+    fx32, fy32, cu32, cv32 = _F32(fx), _F32(fy), _F32(cu), _F32(cv)
+    sx32, sy32, sz32 = _F32(sx), _F32(sy), _F32(sz)
+    margin32 = _F32(margin)
+    wmax, hmax = _F32(width - 1), _F32(height - 1)
+    zero, one = _F32(0.0), _F32(1.0)
+    top = levels.shape[0] - 1
+    misses = 0
+    changed = 0
+    for iz in range(nz):
+        wz = origin[2] + (iz + 0.5) * res
+        index = np.zeros(nx, dtype=np.int32)
+        need = np.zeros(nx, dtype=np.float32)
+        for iy in range(ny):
+            wy = origin[1] + (iy + 0.5) * res
+            wx = origin[0] + 0.5 * res
+            px = A[0, 0] * wx + A[0, 1] * wy + A[0, 2] * wz + A[0, 3]
+            py = A[1, 0] * wx + A[1, 1] * wy + A[1, 2] * wz + A[1, 3]
+            pz = A[2, 0] * wx + A[2, 1] * wy + A[2, 2] * wz + A[2, 3]
+            # Seen: z > 1e-6, and the footprint overlaps the image, which multiplied by z > 0
+            # reads fx x + (cx + 0.5) z + fx foot >= 0 and fx x + (cx + 0.5 - W) z - fx foot < 0
+            # (likewise in y); all linear in ix.
+            lo, hi = 0, nx
+            lo, hi = _clip(pz - 1e-6, sz, lo, hi)
+            lo, hi = _clip(fx * px + cu * pz + eu, fx * sx + cu * sz, lo, hi)
+            lo, hi = _clip(eu - fx * px - (cu - width) * pz, -fx * sx - (cu - width) * sz, lo, hi)
+            lo, hi = _clip(fy * py + cv * pz + ev, fy * sy + cv * sz, lo, hi)
+            lo, hi = _clip(ev - fy * py - (cv - height) * pz, -fy * sy - (cv - height) * sz,
+                           lo, hi)
+            lo, hi = _clip_ball(px, py, pz, sx, sy, sz, limit, lo, hi)
+            lo = max(lo, 0)
+            hi = max(min(hi, nx), lo)
+            if lo == hi:
+                continue
+            j = lo
+            while j < hi:
+                # A run [j, end) of voxels that read one pyramid level.
+                z = pz + j * sz
+                k = _level_at(z, levels)
+                end = hi
+                if sz > 0.0 and k > 0:     # z grows: the level drops past levels[k, 3]
+                    end = min(hi, max(j + 1, math.floor(_bounded((levels[k, 3] - pz) / sz)) + 1))
+                elif sz < 0.0 and k < top:  # z shrinks: the level rises at levels[k + 1, 3]
+                    end = min(hi, max(j + 1, math.ceil(_bounded((levels[k + 1, 3] - pz) / sz))))
+                o, w, scale = levels[k, 0], levels[k, 1], levels[k, 2]
+                x0, y0, z0 = _F32(px + j * sx), _F32(py + j * sy), _F32(pz + j * sz)
+                run_index = index[j - lo:]
+                run_need = need[j - lo:]
+                for i in range(end - j):
+                    t = iota[i]
+                    x = x0 + t * sx32
+                    y = y0 + t * sy32
+                    zz = z0 + t * sz32
+                    inv_z = one / zz
+                    uf = min(max(fx32 * x * inv_z + cu32, zero), wmax)
+                    vf = min(max(fy32 * y * inv_z + cv32, zero), hmax)
+                    # Exact in float32: every index is an integer below 2^24.
+                    run_index[i] = np.int32(o + np.floor(vf * scale) * w + np.floor(uf * scale))
+                    run_need[i] = zz + margin32
+                j = end
+            # The misses of the row's seen run (a voxel holding a return had its hit already
+            # and keeps it).
+            cells = log_odds[iz, iy, lo:hi]
+            row = nx * (iy + ny * iz)
+            held = stamps[row + lo:row + hi]
+            for i in range(hi - lo):
+                if lookup[index[i]] > need[i] and held[i] != stamp:
+                    old = cells[i]
+                    new = max(old + l_miss, l_min)
+                    cells[i] = new
+                    misses += 1
+                    changed += new != old
+    return misses, changed
+
+
+@njit(cache=True, error_model='numpy')
+def fuse_frame(depth, a_cols, a_sq, b_rows, G, nx, ny, nz, hit_limit, stamps, stamp, hit_list,
+                lookup, offsets, widths, heights, coarse, coarse_offsets, row, levels, iota, fx,
+                fy, cx, cy, A, origin, res, limit, margin, foot, log_odds, l_hit, l_max,
+                l_miss, l_min):
+    """One frame, start to end (one call from Python); return (returns, hits, misses, changed,
+    negative depths). With negative depths or no returns the grid is left untouched."""
+    height, width = depth.shape
+    valid, listed, negative = _stamp_hits(depth, a_cols, a_sq, b_rows, G, nx, ny, nz,
+                                          hit_limit, stamps, stamp, hit_list, lookup)
+    if negative or valid == 0:
+        return valid, 0, 0, 0, negative
+    hits, changed_h = _apply_hits(log_odds, hit_list, listed, l_hit, l_max)
+    _build_footprints(width, height, lookup, offsets, widths, heights, coarse, coarse_offsets,
+                      row)
+    misses, changed_m = _apply_misses(log_odds, lookup, levels, iota, width, height, fx, fy, cx,
+                                      cy, A, origin, res, limit, margin, foot, stamps, stamp,
+                                      l_miss, l_min)
+    return valid, hits, misses, changed_h + changed_m, negative

@@ -1,0 +1,460 @@
+"""The mapping node: depth frames of every arm fused into the cell's occupancy map.
+
+Per arm it subscribes to the depth image and camera_info (sensor-data QoS) and camera_pose
+(reliable, keep last 10), pairs each frame with the camera pose nearest its stamp (within
+``pose_tolerance``), checks everything at the boundary (``convert``) and then, by
+``fuse_mode``:
+
+- ``capture`` (default): ``/nbv/capture`` fuses, for each requested arm, the first frame stamped
+  after the request whose pose had settled (within the cell's arrival tolerance for its settle
+  time); the response comes once every arm's frame is fused and the map persisted, with the
+  new revision, or on timeout with ``success`` false naming the arm and why;
+- ``continuous``: every valid frame, at most ``max_fuse_rate`` per arm.
+
+After each change it persists the map (atomically: a crash keeps everything acknowledged) and
+publishes ``/nbv/map`` (latched); ``/nbv/map_markers`` (occupied voxels, a CUBE_LIST) and
+``/diagnostics`` (frames fused, rejected by reason) follow, throttled. ``/nbv/save_map`` writes
+inside ``map_dir`` only; ``/nbv/reset_map`` forgets everything (the revision still increases).
+
+A frame that cannot be used is counted under its reason and logged (throttled per arm and
+reason); the map is then left as it was.
+"""
+from __future__ import annotations
+
+from collections import Counter
+import math
+from pathlib import Path
+import threading
+import time
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import Point, PoseStamped
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
+from rclpy.node import Node
+from rclpy.task import Future
+from sensor_msgs.msg import CameraInfo, Image
+from std_msgs.msg import ColorRGBA
+from std_srvs.srv import Trigger
+from visualization_msgs.msg import Marker, MarkerArray
+
+from nbv_common.cell import ParameterError, ParamSpec
+from nbv_common.node_main import main_with
+from nbv_common.params import load_parameters
+from nbv_common.qos import LATCHED_QOS, POSE_QOS, SENSOR_QOS
+from nbv_interfaces.msg import VoxelMap
+from nbv_interfaces.srv import Capture, SaveMap
+from nbv_mapping import convert, mapfile
+from nbv_mapping.capture import CaptureRequest, PoseHistory, map_path
+from nbv_mapping.fusion import DepthIntegrator
+from nbv_mapping.grid import VoxelGrid
+from nbv_mapping.metrics import occupied_centres
+
+NODE_SPECS = (
+    ParamSpec('fuse_mode', 'capture', 'capture: fuse on /nbv/capture; continuous: fuse every '
+              'valid frame (at most max_fuse_rate per arm)', choices=('capture', 'continuous')),
+    ParamSpec('max_fuse_rate', 2.0, 'Frames fused per second and arm in continuous mode',
+              min=0.01, max=100.0),
+    ParamSpec('pose_tolerance', 0.010, 'A frame pairs with a camera pose stamped within this '
+              'of its own stamp [s]', min=0.0, max=1.0),
+    ParamSpec('pose_wait', 0.5, 'How long a frame waits for a camera pose near its stamp before '
+              'it is rejected as "no pose" [s]', min=0.0, max=10.0),
+    ParamSpec('capture_timeout', 5.0, 'Default wait of a capture whose request gives 0 [s]',
+              min=0.1, max=3600.0),
+    ParamSpec('cell_margin', 1.0, 'A camera pose farther than this outside the workspace box '
+              'is refused [m]', min=0.0, max=100.0),
+    ParamSpec('map_dir', '~/.ros/nbv_maps', 'Folder of saved maps and of the persisted map'),
+    ParamSpec('persist', True, 'Persist the map after each change and restore it at start'),
+    ParamSpec('state_file', 'mapping_state.npz', 'File name of the persisted map in map_dir'),
+    ParamSpec('markers_rate', 1.0, 'Largest rate of /nbv/map_markers [Hz]', min=0.01,
+              max=30.0),
+    ParamSpec('diagnostics_rate', 1.0, 'Rate of /diagnostics [Hz]', min=0.01, max=30.0),
+    ParamSpec('log_throttle', 5.0, 'Rejected frames of one arm and reason are logged at most '
+              'once per this [s]', min=0.0, max=3600.0),
+)
+
+
+class MappingNode(Node):
+    """Fuses depth frames into the map; serves capture, save and reset (module docstring)."""
+
+    def __init__(self) -> None:
+        super().__init__('mapping_node')
+        self.cell, self.params = load_parameters(self, NODE_SPECS)
+        p = self.params
+        self._map_dir = Path(p['map_dir']).expanduser()
+        try:
+            self._map_dir.mkdir(parents=True, exist_ok=True)
+            self._state_path = map_path(self._map_dir, p['state_file']) if p['persist'] else None
+        except (OSError, ValueError) as err:
+            raise ParameterError(f"parameters 'map_dir' / 'state_file': {err}") from err
+        if self._state_path is not None and self._state_path.suffix != '.npz':
+            raise ParameterError(f"parameter 'state_file': {p['state_file']!r} must be .npz")
+        self._lock = threading.RLock()
+        self._integrator = DepthIntegrator(self.cell.max_range)
+        self._integrator.warm_up()  # compile (or load) the kernels before the first frame
+        self.grid = self._initial_grid()
+        self._lo = np.asarray(self.cell.workspace_min) - p['cell_margin']
+        self._hi = np.asarray(self.cell.workspace_max) + p['cell_margin']
+        self._tolerance_ns = int(round(p['pose_tolerance'] * 1e9))
+        self._settle_ns = int(round(self.cell.settle_time * 1e9))
+        self._arms = {arm: _ArmState(max(2.0, self.cell.settle_time + 1.0))
+                      for arm in self.cell.arm_names}
+        self._captures: list[tuple[CaptureRequest, Future]] = []
+        self._rejected: Counter = Counter()
+        self._fused = Counter()
+        self._last_log: dict[tuple[str, str], float] = {}
+        self._markers_dirty = True
+        self._last_fuse_ms = 0.0
+
+        sensors = MutuallyExclusiveCallbackGroup()     # frames fuse one at a time
+        # Services wait for frames without blocking the executor: async callbacks in their
+        # own reentrant group, resumed when a fusion completes their future.
+        services = ReentrantCallbackGroup()
+        timers = MutuallyExclusiveCallbackGroup()
+        for arm in self.cell.arm_names:
+            self.create_subscription(Image, self.cell.topic('depth_image', arm),
+                                     lambda m, a=arm: self._on_depth(a, m), SENSOR_QOS,
+                                     callback_group=sensors)
+            self.create_subscription(CameraInfo, self.cell.topic('camera_info', arm),
+                                     lambda m, a=arm: self._on_info(a, m), SENSOR_QOS,
+                                     callback_group=sensors)
+            self.create_subscription(PoseStamped, self.cell.topic('camera_pose', arm),
+                                     lambda m, a=arm: self._on_pose(a, m), POSE_QOS,
+                                     callback_group=sensors)
+        self._map_pub = self.create_publisher(VoxelMap, '/nbv/map', LATCHED_QOS)
+        self._marker_pub = self.create_publisher(MarkerArray, '/nbv/map_markers', LATCHED_QOS)
+        self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        self.create_service(Capture, '/nbv/capture', self._on_capture, callback_group=services)
+        self.create_service(SaveMap, '/nbv/save_map', self._on_save, callback_group=services)
+        self.create_service(Trigger, '/nbv/reset_map', self._on_reset, callback_group=services)
+        self.create_timer(0.05, self._housekeeping, callback_group=timers)
+        self.create_timer(1.0 / p['markers_rate'], self._publish_markers, callback_group=timers)
+        self.create_timer(1.0 / p['diagnostics_rate'], self._publish_diagnostics,
+                          callback_group=timers)
+        self._publish_map()
+        self.get_logger().info(
+            f"mapping ready ({p['fuse_mode']}) for arms {', '.join(self.cell.arm_names)}: "
+            f'{self.grid.size} voxels of {self.grid.resolution} m, revision '
+            f'{self.grid.revision}, map dir {self._map_dir}')
+
+    # ---- start-up ------------------------------------------------------------------------
+    def _initial_grid(self) -> VoxelGrid:
+        fresh = self.cell.make_grid()
+        if self._state_path is None or not self._state_path.exists():
+            return fresh
+        try:
+            grid = mapfile.load_map(self._state_path)
+        except ValueError as err:
+            self.get_logger().error(f'persisted map {self._state_path} unreadable ({err}); '
+                                    'starting from an empty map')
+            return fresh
+        if not (grid.same_geometry(fresh) and grid.sensor_model == fresh.sensor_model):
+            self.get_logger().warning(
+                f'persisted map {self._state_path} has another geometry or sensor model than '
+                'the cell; starting from an empty map')
+            return fresh
+        self.get_logger().info(f'restored map revision {grid.revision} from {self._state_path}')
+        return grid
+
+    # ---- inputs ----------------------------------------------------------------------------
+    def _on_info(self, arm: str, msg: CameraInfo) -> None:
+        state = self._arms[arm]
+        try:
+            info = convert.camera_info_to_intrinsics(msg)
+        except convert.ConversionError as err:
+            info = _Unreadable('camera_info', str(err))
+            self._reject(arm, 'camera_info', str(err), count=False)
+        with self._lock:
+            # The newest few by stamp: a frame uses the camera_info of its own stamp when it
+            # came (a camera publishes both together), else the newest.
+            state.infos[_stamp_ns(msg.header.stamp)] = info
+            state.latest_info = info
+            while len(state.infos) > 8:
+                state.infos.pop(next(iter(state.infos)))
+
+    def _on_pose(self, arm: str, msg: PoseStamped) -> None:
+        state = self._arms[arm]
+        stamp = _stamp_ns(msg.header.stamp)
+        try:
+            T = convert.pose_stamped_to_matrix(msg, self.cell.world_frame)
+        except convert.ConversionError as err:
+            T = _Unreadable(err.reason, str(err))
+        with self._lock:
+            state.poses.add(stamp, T)
+            pending, state.pending = state.pending, []
+        for frame in pending:
+            self._handle_frame(arm, *frame)
+
+    def _on_depth(self, arm: str, msg: Image) -> None:
+        self._handle_frame(arm, msg, time.monotonic())
+
+    def _handle_frame(self, arm: str, msg: Image, received: float) -> None:
+        state = self._arms[arm]
+        stamp = _stamp_ns(msg.header.stamp)
+        with self._lock:
+            paired = state.poses.nearest(stamp, self._tolerance_ns)
+            newest = state.poses.newest_stamp
+        if paired is None:
+            # A pose of this stamp may still be on its way (another topic): wait a little.
+            if (newest is None or newest < stamp + self._tolerance_ns) and \
+                    time.monotonic() - received < self.params['pose_wait']:
+                with self._lock:
+                    state.pending = (state.pending + [(msg, received)])[-4:]
+                return
+            self._reject(arm, 'no_pose', f'no camera pose within '
+                         f"{self.params['pose_tolerance'] * 1e3:g} ms of the frame stamp")
+            return
+        _, T = paired
+        if isinstance(T, _Unreadable):
+            self._reject(arm, T.reason, T.message)
+            return
+        if np.any(T[:3, 3] < self._lo) or np.any(T[:3, 3] > self._hi):
+            self._reject(arm, 'pose_outside_cell', f'camera at {np.round(T[:3, 3], 3).tolist()} '
+                         f"lies more than {self.params['cell_margin']:g} m outside the workspace")
+            return
+        with self._lock:
+            intrinsics = state.infos.get(stamp, state.latest_info)
+        if intrinsics is None:
+            self._reject(arm, 'camera_info', 'no camera_info received yet')
+            return
+        if isinstance(intrinsics, _Unreadable):
+            self._reject(arm, 'camera_info', intrinsics.message)
+            return
+        try:
+            depth = convert.image_to_depth(msg, intrinsics)
+        except convert.ConversionError as err:
+            self._reject(arm, err.reason, str(err))
+            return
+        with self._lock:
+            self._decide(arm, state, stamp, depth, intrinsics, T)
+
+    def _decide(self, arm: str, state: '_ArmState', stamp: int, depth: np.ndarray,
+                intrinsics, T: np.ndarray) -> None:
+        """Fuse a valid frame if the mode asks for it (holding the lock)."""
+        if self.params['fuse_mode'] == 'continuous':
+            now = time.monotonic()
+            if now - state.last_fused < 1.0 / self.params['max_fuse_rate']:
+                return
+            state.last_fused = now
+            self._fuse(arm, depth, intrinsics, T)
+            return
+        wanting = [(req, fut) for req, fut in self._captures
+                   if arm in req.waiting and stamp > req.after_ns]
+        if not wanting:
+            return
+        if not state.poses.settled(stamp, T, self._settle_ns, self.cell.position_tolerance,
+                                   self.cell.angle_tolerance):
+            for req, _ in wanting:
+                req.why[arm] = 'its camera pose had not settled'
+            return
+        if not self._fuse(arm, depth, intrinsics, T):
+            return
+        for req, fut in wanting:
+            req.fused.append(arm)
+            req.revision = self.grid.revision
+            if req.done:
+                self._captures.remove((req, fut))
+                fut.set_result(True)
+
+    def _fuse(self, arm: str, depth: np.ndarray, intrinsics, T: np.ndarray) -> bool:
+        """Integrate one frame (holding the lock); False if the fusion refused it."""
+        t0 = time.perf_counter()
+        try:
+            stats = self._integrator.integrate(self.grid, depth, intrinsics, T)
+        except ValueError as err:
+            self._reject(arm, 'depth', str(err))
+            return False
+        self._last_fuse_ms = 1e3 * (time.perf_counter() - t0)
+        self._fused[arm] += 1
+        if stats.changed:
+            self._map_changed()
+        return True
+
+    def _map_changed(self) -> None:
+        """Persist (before anyone hears of the change), publish, mark the markers stale."""
+        if self._state_path is not None:
+            try:
+                mapfile.save_map(self.grid, self._state_path,
+                                 {'frame_id': self.cell.world_frame})
+            except OSError as err:
+                self.get_logger().error(f'cannot persist the map to {self._state_path}: {err}')
+        self._publish_map()
+        self._markers_dirty = True
+
+    def _reject(self, arm: str, reason: str, message: str, count: bool = True) -> None:
+        with self._lock:
+            if count:
+                self._rejected[reason] += 1
+                self._arms[arm].rejected[reason] += 1
+                for req, _ in self._captures:
+                    if arm in req.waiting:
+                        req.why[arm] = f'its frames were rejected ({reason}: {message})'
+            key = (arm, reason)
+            now = time.monotonic()
+            if now - self._last_log.get(key, -math.inf) < self.params['log_throttle']:
+                return
+            self._last_log[key] = now
+            total = self._arms[arm].rejected[reason]
+        self.get_logger().warning(f'frame of arm {arm} rejected ({reason}, {total} so far): '
+                                  f'{message}')
+
+    # ---- services ----------------------------------------------------------------------------
+    async def _on_capture(self, request: Capture.Request, response: Capture.Response):
+        arms = list(request.arms) or list(self.cell.arm_names)
+        unknown = [a for a in arms if a not in self._arms]
+        if unknown:
+            response.success = False
+            response.message = (f"unknown arm '{unknown[0]}'; the cell has: "
+                                f"{', '.join(self.cell.arm_names)}")
+            response.map_revision = self.grid.revision
+            return response
+        if self.params['fuse_mode'] != 'capture':
+            response.success = False
+            response.message = 'fuse_mode is continuous: every frame is fused, no capture'
+            response.map_revision = self.grid.revision
+            return response
+        timeout = request.timeout if request.timeout > 0 else self.params['capture_timeout']
+        req = CaptureRequest(tuple(dict.fromkeys(arms)), self.get_clock().now().nanoseconds,
+                             time.monotonic() + timeout)
+        future = Future()
+        with self._lock:
+            self._captures.append((req, future))
+        done = await future
+        with self._lock:
+            response.arms_fused = list(req.fused)
+            response.map_revision = self.grid.revision
+        response.success = bool(done)
+        if done:
+            response.message = f"fused {', '.join(req.fused)}"
+        else:
+            parts = []
+            for arm in req.waiting:
+                why = req.why.get(arm) or self._silence(arm)
+                parts.append(f"arm '{arm}': {why}")
+            response.message = (f'capture timed out after {timeout:g} s waiting for a frame of '
+                                + '; '.join(parts))
+        return response
+
+    def _silence(self, arm: str) -> str:
+        state = self._arms[arm]
+        if len(state.poses) == 0:
+            return 'no camera pose and no usable frame received'
+        return 'no frame stamped after the request received'
+
+    def _on_save(self, request: SaveMap.Request, response: SaveMap.Response):
+        try:
+            path = map_path(self._map_dir, request.name)
+        except ValueError as err:
+            response.success, response.message = False, f'refused: {err}'
+            return response
+        with self._lock:
+            grid = self.grid.copy()
+        try:
+            if path.suffix == '.ply':
+                mapfile.write_occupied_ply(grid, path)
+            elif path.suffix == '.bt':
+                mapfile.export_octomap_bt(grid, path)
+            else:
+                mapfile.save_map(grid, path, {'frame_id': self.cell.world_frame})
+        except (OSError, ValueError) as err:
+            response.success, response.message = False, f'cannot write {path}: {err}'
+            return response
+        response.success, response.path = True, str(path)
+        response.message = f'saved revision {grid.revision} to {path}'
+        return response
+
+    def _on_reset(self, request: Trigger.Request, response: Trigger.Response):
+        with self._lock:
+            self.grid.reset()
+            self._map_changed()
+            response.message = f'map reset; revision {self.grid.revision}'
+        response.success = True
+        return response
+
+    # ---- outputs -----------------------------------------------------------------------------
+    def _publish_map(self) -> None:
+        msg = convert.grid_to_voxelmap(self.grid, self.cell.world_frame,
+                                       self.get_clock().now().to_msg())
+        self._map_pub.publish(msg)
+
+    def _publish_markers(self) -> None:
+        with self._lock:
+            if not self._markers_dirty:
+                return
+            self._markers_dirty = False
+            centres = occupied_centres(self.grid)
+            res = self.grid.resolution
+        m = Marker()
+        m.header.frame_id = self.cell.world_frame
+        m.header.stamp = self.get_clock().now().to_msg()
+        m.ns, m.id, m.type, m.action = 'occupied', 0, Marker.CUBE_LIST, Marker.ADD
+        m.pose.orientation.w = 1.0
+        m.scale.x = m.scale.y = m.scale.z = float(res)
+        m.color = ColorRGBA(r=0.2, g=0.6, b=1.0, a=0.9)
+        m.points = [Point(x=float(x), y=float(y), z=float(z)) for x, y, z in centres]
+        self._marker_pub.publish(MarkerArray(markers=[m]))
+
+    def _publish_diagnostics(self) -> None:
+        with self._lock:
+            values = {'revision': self.grid.revision, 'frames_fused': self.grid.frames_fused,
+                      'frames_rejected': sum(self._rejected.values()),
+                      'last_fuse_ms': round(self._last_fuse_ms, 2)}
+            values.update({f'rejected.{r}': n for r, n in sorted(self._rejected.items())})
+            values.update({f'fused.{a}': n for a, n in sorted(self._fused.items())})
+            values['captures_waiting'] = len(self._captures)
+            rejected = sum(self._rejected.values())
+        status = DiagnosticStatus(
+            level=DiagnosticStatus.WARN if rejected else DiagnosticStatus.OK,
+            name='mapping_node: fusion', hardware_id='nbv_cell',
+            message=f'{rejected} frames rejected' if rejected else 'ok',
+            values=[KeyValue(key=k, value=str(v)) for k, v in values.items()])
+        msg = DiagnosticArray(status=[status])
+        msg.header.stamp = self.get_clock().now().to_msg()
+        self._diag_pub.publish(msg)
+
+    def _housekeeping(self) -> None:
+        now = time.monotonic()
+        expired = []
+        with self._lock:
+            for req, fut in list(self._captures):
+                if now >= req.deadline:
+                    self._captures.remove((req, fut))
+                    expired.append(fut)
+            stale = {}
+            for arm, state in self._arms.items():
+                keep = [f for f in state.pending if now - f[1] < self.params['pose_wait']]
+                stale[arm] = [f for f in state.pending if f not in keep]
+                state.pending = keep
+        for fut in expired:
+            fut.set_result(False)
+        for arm, frames in stale.items():
+            for msg, received in frames:
+                self._handle_frame(arm, msg, received - self.params['pose_wait'])
+
+
+class _ArmState:
+    """What the node knows of one arm's camera."""
+
+    def __init__(self, keep: float) -> None:
+        self.poses = PoseHistory(keep)
+        self.infos: dict = {}      # stamp [ns] -> CameraIntrinsics or _Unreadable (unreadable)
+        self.latest_info = None
+        self.pending: list[tuple[Image, float]] = []     # frames waiting for their pose
+        self.last_fused = -math.inf
+        self.rejected: Counter = Counter()
+
+
+class _Unreadable:
+    """A camera pose or camera_info message that could not be read, kept in place of it so
+    that frames paired with it are rejected with its reason."""
+
+    def __init__(self, reason: str, message: str) -> None:
+        self.reason, self.message = reason, message
+
+
+def _stamp_ns(stamp) -> int:
+    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+
+
+def main() -> None:
+    main_with(MappingNode)

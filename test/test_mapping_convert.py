@@ -1,0 +1,186 @@
+"""Message <-> array conversions: exact round trips and every refusal with its reason."""
+import numpy as np
+import pytest
+from builtin_interfaces.msg import Time
+from geometry_msgs.msg import Pose, PoseArray, PoseStamped
+from sensor_msgs.msg import CameraInfo, Image, PointCloud2
+
+from nbv_mapping import convert
+from nbv_mapping.camera import D435_848x480, CameraIntrinsics
+from nbv_mapping.convert import ConversionError
+from nbv_mapping.geometry import look_at
+from nbv_mapping.grid import SensorModel, VoxelGrid
+
+STAMP = Time(sec=12, nanosec=345)
+SMALL = CameraIntrinsics(5, 4, 4.0, 4.0, 2.0, 1.5)
+
+
+def depth_m() -> np.ndarray:
+    d = np.random.default_rng(0).uniform(0.3, 2.0, (4, 5)).astype(np.float32)
+    d[0, 0] = 0.0
+    return d
+
+
+def test_16uc1_is_millimetres():
+    mm = np.array([[0, 1, 1000, 65535, 280]], dtype='<u2')
+    msg = Image(height=1, width=5, encoding='16UC1', step=10, data=mm.tobytes())
+    np.testing.assert_array_equal(convert.image_to_depth(msg),
+                                  np.array([[0.0, 0.001, 1.0, 65.535, 0.28]], np.float32))
+
+
+def test_depth_image_round_trips():
+    d = depth_m()
+    back = convert.image_to_depth(convert.depth_to_image(d, 'cam', STAMP, '32FC1'))
+    np.testing.assert_array_equal(back, d)
+    mm = convert.image_to_depth(convert.depth_to_image(d, 'cam', STAMP, '16UC1'))
+    np.testing.assert_allclose(mm, np.round(d * 1000) / 1000, atol=1e-6)
+    assert mm[0, 0] == 0.0
+
+
+def test_padded_rows_and_big_endian_are_read():
+    d = depth_m()
+    rows = np.zeros((4, 6), dtype='>f4')
+    rows[:, :5] = d
+    msg = Image(height=4, width=5, encoding='32FC1', is_bigendian=1, step=24,
+                data=rows.tobytes())
+    np.testing.assert_array_equal(convert.image_to_depth(msg, SMALL), d)
+
+
+def test_rep117_no_returns_pass_through():
+    d = np.array([[np.nan, np.inf, -np.inf, 0.5]], np.float32)
+    msg = convert.depth_to_image(d, 'cam', STAMP, '32FC1')
+    back = convert.image_to_depth(msg)
+    assert np.isnan(back[0, 0]) and back[0, 1] == np.inf and back[0, 2] == -np.inf
+
+
+@pytest.mark.parametrize('encoding', ['rgb8', '16UC3', '8UC1', 'bgr8', ''])
+def test_unsupported_encoding(encoding):
+    msg = Image(height=4, width=5, encoding=encoding, step=10, data=bytes(40))
+    with pytest.raises(ConversionError) as e:
+        convert.image_to_depth(msg)
+    assert e.value.reason == 'encoding' and repr(encoding) in str(e.value)
+
+
+def test_data_length_must_be_step_times_height():
+    msg = Image(height=4, width=5, encoding='16UC1', step=10, data=bytes(39))
+    with pytest.raises(ConversionError) as e:
+        convert.image_to_depth(msg)
+    assert e.value.reason == 'data_length' and '39' in str(e.value)
+
+
+def test_step_must_hold_a_row():
+    msg = Image(height=4, width=5, encoding='32FC1', step=16, data=bytes(64))
+    with pytest.raises(ConversionError) as e:
+        convert.image_to_depth(msg)
+    assert e.value.reason == 'step'
+
+
+def test_size_must_match_camera_info():
+    msg = convert.depth_to_image(depth_m(), 'cam', STAMP)
+    with pytest.raises(ConversionError) as e:
+        convert.image_to_depth(msg, D435_848x480)
+    assert e.value.reason == 'camera_info' and '848x480' in str(e.value)
+
+
+def test_negative_32fc1_depth_is_refused():
+    d = depth_m()
+    d[1, 1] = -0.5
+    with pytest.raises(ConversionError) as e:
+        convert.image_to_depth(convert.depth_to_image(d, 'cam', STAMP, '32FC1'))
+    assert e.value.reason == 'negative_depth'
+
+
+def test_camera_info_round_trip():
+    info = convert.intrinsics_to_camera_info(D435_848x480, 'cam', STAMP)
+    assert convert.camera_info_to_intrinsics(info) == D435_848x480
+
+
+@pytest.mark.parametrize('k', [[0.0, 0, 424, 0, 433, 240, 0, 0, 1],
+                               [-5.0, 0, 424, 0, 433, 240, 0, 0, 1],
+                               [447.0, 0, 424, 0, 0.0, 240, 0, 0, 1],
+                               [np.nan, 0, 424, 0, 433, 240, 0, 0, 1],
+                               [447.0, 0, np.inf, 0, 433, 240, 0, 0, 1]])
+def test_bad_camera_matrix(k):
+    info = convert.intrinsics_to_camera_info(D435_848x480, 'cam', STAMP)
+    info.k = [float(v) for v in k]
+    with pytest.raises(ConversionError) as e:
+        convert.camera_info_to_intrinsics(info)
+    assert e.value.reason == 'camera_info'
+
+
+def test_pose_round_trip():
+    T = look_at([0.3, -0.6, 0.5], [0.0, 0.0, 0.0])
+    msg = convert.matrix_to_pose_stamped(T, 'world', STAMP)
+    np.testing.assert_allclose(convert.pose_stamped_to_matrix(msg, 'world'), T, atol=1e-12)
+    arr = convert.matrices_to_pose_array(np.stack([T, np.eye(4)]), 'world', STAMP)
+    np.testing.assert_allclose(convert.pose_array_to_matrices(arr), np.stack([T, np.eye(4)]),
+                               atol=1e-12)
+    assert convert.pose_array_to_matrices(PoseArray()).shape == (0, 4, 4)
+
+
+def test_unnormalised_quaternion_is_normalised():
+    pose = Pose()
+    pose.orientation.w = 2.0
+    np.testing.assert_allclose(convert.pose_msg_to_matrix(pose), np.eye(4))
+
+
+@pytest.mark.parametrize('q', [(0.0, 0.0, 0.0, 0.0), (np.nan, 0.0, 0.0, 1.0),
+                               (0.0, np.inf, 0.0, 1.0)])
+def test_bad_quaternion(q):
+    msg = PoseStamped()
+    (msg.pose.orientation.x, msg.pose.orientation.y, msg.pose.orientation.z,
+     msg.pose.orientation.w) = q
+    with pytest.raises(ConversionError) as e:
+        convert.pose_stamped_to_matrix(msg)
+    assert e.value.reason == 'pose'
+
+
+def test_pose_in_another_frame_is_refused():
+    msg = convert.matrix_to_pose_stamped(np.eye(4), 'map', STAMP)
+    with pytest.raises(ConversionError) as e:
+        convert.pose_stamped_to_matrix(msg, 'world')
+    assert e.value.reason == 'frame'
+
+
+def test_pointcloud_round_trip():
+    pts = np.random.default_rng(1).normal(size=(50, 3))
+    msg = convert.points_to_pointcloud2(pts, 'world', STAMP)
+    np.testing.assert_array_equal(convert.pointcloud2_to_points(msg),
+                                  pts.astype(np.float32).astype(np.float64))
+
+
+def test_pointcloud_with_other_fields_and_padding():
+    dtype = np.dtype({'names': ['x', 'y', 'z', 'intensity'], 'formats': ['<f4'] * 4,
+                      'offsets': [0, 4, 8, 16], 'itemsize': 20})
+    rec = np.zeros(3, dtype=dtype)
+    rec['x'], rec['y'], rec['z'] = [1, 2, np.nan], [3, 4, 5], [6, 7, 8]
+    msg = convert.points_to_pointcloud2(np.zeros((3, 3)), 'world', STAMP)
+    msg.fields[1].offset, msg.fields[2].offset = 4, 8
+    msg.point_step, msg.row_step, msg.data = 20, 60, rec.tobytes()
+    np.testing.assert_array_equal(convert.pointcloud2_to_points(msg), [[1, 3, 6], [2, 4, 7]])
+
+
+def test_pointcloud_without_xyz_is_refused():
+    with pytest.raises(ConversionError) as e:
+        convert.pointcloud2_to_points(PointCloud2())
+    assert e.value.reason == 'pointcloud'
+
+
+def test_voxelmap_round_trip_is_exact():
+    sm = SensorModel(0.65, 0.45, 0.1, 0.95, 0.6)
+    g = VoxelGrid(np.array([-0.5, -0.4999, 0.001]), (7, 5, 3), 0.01, sm)
+    g.log_odds[:] = np.random.default_rng(2).normal(size=g.log_odds.shape).astype(np.float32)
+    g.revision, g.frames_fused = 2**40 + 1, 9
+    msg = convert.grid_to_voxelmap(g, 'world', STAMP)
+    assert msg.header.frame_id == 'world' and msg.size_x == 7 and msg.revision == 2**40 + 1
+    back = convert.voxelmap_to_grid(msg)
+    assert back.equals(g) and back.sensor_model == sm and back.resolution == 0.01
+    assert convert.grid_to_voxelmap(g, 'world', STAMP, revision=5).revision == 5
+
+
+def test_voxelmap_size_mismatch_is_refused():
+    msg = convert.grid_to_voxelmap(VoxelGrid(np.zeros(3), (2, 2, 2), 0.1), 'world', STAMP)
+    msg.size_z = 3
+    with pytest.raises(ConversionError) as e:
+        convert.voxelmap_to_grid(msg)
+    assert e.value.reason == 'voxelmap'

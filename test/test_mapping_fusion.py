@@ -1,0 +1,184 @@
+"""Depth fusion: hand-computed columns, the one-update-per-frame and max-range rules, revision
+bookkeeping, bad input, and agreement with OctoMap on a small box scene."""
+import numpy as np
+import pytest
+
+from mapping_scenes import SMALL_CAMERA, render_boxes, ring_poses
+from nbv_mapping.camera import CameraIntrinsics
+from nbv_mapping.fusion import DepthIntegrator, depth_to_points, integrate_depth
+from nbv_mapping.geometry import look_at
+from nbv_mapping.grid import VoxelGrid
+
+HIT = np.float32(VoxelGrid(np.zeros(3), (1, 1, 1), 1.0).sensor_model.l_hit)
+MISS = np.float32(VoxelGrid(np.zeros(3), (1, 1, 1), 1.0).sensor_model.l_miss)
+
+# A 5 x 5 pixel camera with a narrow view, 1.5 m above a column of ten 10 cm voxels, looking
+# straight down: every return at depth 0.65 lands at z = 0.85, in voxel 8.
+COLUMN_CAMERA = CameraIntrinsics(5, 5, 50.0, 50.0, 2.0, 2.0)
+
+
+def column(origin_z: float = 0.0) -> VoxelGrid:
+    return VoxelGrid(np.array([0.0, 0.0, origin_z]), (1, 1, 10), 0.1)
+
+
+def down(eye_z: float = 1.5) -> np.ndarray:
+    return look_at([0.05, 0.05, eye_z], [0.05, 0.05, 0.0], up=(0.0, 1.0, 0.0))
+
+
+def flat_depth(value: float) -> np.ndarray:
+    return np.full((5, 5), value, dtype=np.float32)
+
+
+def test_column_by_hand():
+    grid = column()
+    stats = integrate_depth(grid, flat_depth(0.65), COLUMN_CAMERA, down())
+    expected = np.zeros(10, dtype=np.float32)
+    expected[8] = HIT      # holds every return
+    expected[9] = MISS     # centre at depth 0.55, in front of the returns
+    np.testing.assert_array_equal(grid.flat, expected)  # 7 and below lie behind: unknown
+    assert (stats.valid_pixels, stats.hits, stats.misses, stats.changed) == (25, 1, 1, 2)
+    assert (grid.revision, grid.frames_fused) == (1, 1)
+
+
+def test_origin_off_the_lattice():
+    grid = column(origin_z=0.03)  # voxel 8 spans 0.83 .. 0.93, voxel 9 0.93 .. 1.03
+    integrate_depth(grid, flat_depth(0.65), COLUMN_CAMERA, down())
+    assert grid.flat[8] == HIT and grid.flat[9] == MISS
+    assert np.count_nonzero(grid.flat) == 2
+
+
+def test_beyond_max_range_clears_without_a_hit():
+    grid = column()
+    stats = integrate_depth(grid, flat_depth(0.65), COLUMN_CAMERA, down(), max_range=0.6)
+    expected = np.zeros(10, dtype=np.float32)
+    expected[9] = MISS     # centre at range 0.55: cleared; voxel 8 (0.65) lies beyond range
+    np.testing.assert_array_equal(grid.flat, expected)
+    assert stats.hits == 0
+
+
+def test_clamping_and_revision_count_only_changes():
+    grid = column()
+    integrator = DepthIntegrator()
+    sm = grid.sensor_model
+    for _ in range(8):
+        integrator.integrate(grid, flat_depth(0.65), COLUMN_CAMERA, down())
+    # Hits: 0.85, 1.69, 2.54, 3.39, then clamped at 3.48 by the 5th frame; misses reach
+    # -1.99 by the 5th (-2.03 before clamping). Frames 6 to 8 change nothing.
+    assert grid.flat[8] == np.float32(sm.l_max)
+    assert grid.flat[9] == np.float32(sm.l_min)
+    assert (grid.revision, grid.frames_fused) == (5, 5)
+    h = np.float32(0)
+    for _ in range(4):
+        h = np.float32(h + HIT)
+    assert h < np.float32(sm.l_max) < np.float32(h + HIT)
+
+
+@pytest.mark.parametrize('fill', [0.0, np.nan, np.inf, -np.inf])
+def test_frames_without_returns_change_nothing(fill):
+    grid = column()
+    grid.log_odds[3, 0, 0] = 1.0
+    before = grid.copy()
+    stats = integrate_depth(grid, flat_depth(fill), COLUMN_CAMERA, down())
+    assert stats.valid_pixels == 0 and stats.changed == 0
+    assert grid.equals(before)
+
+
+def test_mixed_no_return_pixels_are_skipped():
+    depth = flat_depth(0.65)
+    depth[0, :] = np.nan
+    depth[1, :] = np.inf
+    depth[2, :2] = 0.0
+    grid = column()
+    stats = integrate_depth(grid, depth, COLUMN_CAMERA, down())
+    assert stats.valid_pixels == 25 - 12
+    assert grid.flat[8] == HIT and grid.flat[9] == MISS
+
+
+def test_negative_depth_is_refused_and_the_grid_unchanged():
+    grid = column()
+    depth = flat_depth(0.65)
+    depth[2, 2] = -0.1
+    with pytest.raises(ValueError, match='negative'):
+        integrate_depth(grid, depth, COLUMN_CAMERA, down())
+    assert grid.equals(column())
+
+
+@pytest.mark.parametrize('bad', [np.zeros((4, 5), np.float32), np.zeros((5, 5), np.uint16)])
+def test_depth_shape_and_dtype_are_checked(bad):
+    with pytest.raises(ValueError):
+        integrate_depth(column(), bad, COLUMN_CAMERA, down())
+
+
+@pytest.mark.parametrize('T', [np.eye(3), np.full((4, 4), np.nan), np.diag([1.0, 1.0, 2.0, 1.0]),
+                               np.diag([1.0, 1.0, -1.0, 1.0])])
+def test_pose_is_checked(T):
+    with pytest.raises(ValueError):
+        integrate_depth(column(), flat_depth(0.65), COLUMN_CAMERA, T)
+
+
+def test_depth_to_points_lies_on_the_rays():
+    depth = render_boxes(SMALL_CAMERA, ring_poses()[0])
+    T = ring_poses()[0]
+    pts = depth_to_points(depth, SMALL_CAMERA, T)
+    assert pts.shape == (np.count_nonzero(depth > 0), 3)
+    cam = (pts - T[:3, 3]) @ T[:3, :3]          # back into the optical frame
+    v, u = np.nonzero(depth > 0)
+    np.testing.assert_allclose(cam[:, 2], depth[v, u], rtol=1e-5)
+    np.testing.assert_allclose(cam[:, 0] / cam[:, 2], (u - SMALL_CAMERA.cx) / SMALL_CAMERA.fx,
+                               atol=1e-5)
+
+
+def box_grid() -> VoxelGrid:
+    return VoxelGrid.from_bounds([-0.2, -0.2, 0.0], [0.2, 0.2, 0.2], 0.01)
+
+
+def test_each_return_voxel_gets_one_hit_and_nothing_else_a_hit():
+    T = ring_poses()[1]
+    depth = render_boxes(SMALL_CAMERA, T)
+    grid = box_grid()
+    stats = integrate_depth(grid, depth, SMALL_CAMERA, T)
+    idx = grid.world_to_index(depth_to_points(depth, SMALL_CAMERA, T))
+    idx = idx[grid.contains_index(idx)]
+    holding = set(grid.flat_index(idx).tolist())
+    hit = set(np.flatnonzero(grid.flat == HIT).tolist())
+    # Same sets up to returns within float32 rounding of a voxel face.
+    assert len(hit ^ holding) <= max(2, len(holding) // 500)
+    assert stats.hits == len(hit)
+    values = set(np.unique(grid.flat).tolist())
+    assert values <= {0.0, float(HIT), float(MISS)}   # at most one update per voxel
+    assert stats.misses == np.count_nonzero(grid.flat == MISS) > 0
+
+
+def test_one_integrator_serves_grids_and_images_of_any_size():
+    integrator = DepthIntegrator()
+    big = box_grid()
+    integrator.integrate(big, render_boxes(SMALL_CAMERA, ring_poses()[0]), SMALL_CAMERA,
+                         ring_poses()[0])
+    col = column()
+    integrator.integrate(col, flat_depth(0.65), COLUMN_CAMERA, down())
+    assert col.flat[8] == HIT and col.flat[9] == MISS
+    again = box_grid()
+    integrate_depth(again, render_boxes(SMALL_CAMERA, ring_poses()[0]), SMALL_CAMERA,
+                    ring_poses()[0])
+    assert np.count_nonzero(again.flat) == np.count_nonzero(big.flat)
+
+
+def test_agreement_with_octomap_on_a_box_scene():
+    octomap = pytest.importorskip('octomap')
+    from nbv_mapping.mapfile import grid_labels, octree_labels
+
+    camera = CameraIntrinsics.from_fov(320, 240, 87.0, 58.0)
+    grid = box_grid()
+    tree = octomap.OcTree(grid.resolution)
+    integrator = DepthIntegrator(max_range=1.5)
+    for T in ring_poses(6):
+        depth = render_boxes(camera, T)
+        integrator.integrate(grid, depth, camera, T)
+        tree.insertPointCloud(depth_to_points(depth, camera, T), np.ascontiguousarray(T[:3, 3]),
+                              maxrange=1.5)
+    ours, ref = grid_labels(grid), octree_labels(tree, grid)
+    known = (ours >= 0) | (ref >= 0)
+    both = np.count_nonzero((ours == 1) & (ref == 1))
+    assert np.mean(ours[known] == ref[known]) >= 0.97
+    assert both / np.count_nonzero(ref == 1) >= 0.95
+    assert both / np.count_nonzero(ours == 1) >= 0.95

@@ -1,0 +1,406 @@
+"""The mapping node over DDS: capture, save, reset, persistence across kill -9, and every kind
+of bad input (counted under its reason, logged, the node up and the map unchanged)."""
+from __future__ import annotations
+
+import os
+import subprocess
+import threading
+import time
+
+import numpy as np
+import pytest
+
+import conftest
+from conftest import wait_for
+from mapping_scenes import SMALL_CAMERA, render_boxes, ring_poses
+
+pytest.importorskip('rclpy')
+
+ARMS = ('left', 'right')
+POSES = {'left': ring_poses(4)[0], 'right': ring_poses(4)[2]}
+PARAMS = {'capture_timeout': 3.0, 'pose_wait': 0.3, 'log_throttle': 0.0,
+          'diagnostics_rate': 10.0, 'markers_rate': 5.0}
+
+
+class Cell:
+    """The test's side of the DDS link: fake cameras and arms, and what the node publishes."""
+
+    def __init__(self, client) -> None:
+        from diagnostic_msgs.msg import DiagnosticArray
+        from geometry_msgs.msg import PoseStamped
+        from rclpy.qos import qos_profile_sensor_data
+        from sensor_msgs.msg import CameraInfo, Image
+        from visualization_msgs.msg import MarkerArray
+
+        from nbv_common.qos import LATCHED_QOS, POSE_QOS
+        from nbv_interfaces.msg import VoxelMap
+        from nbv_interfaces.srv import Capture, SaveMap
+        from std_srvs.srv import Trigger
+
+        self.client = client
+        node = client.node
+        self.pubs = {}
+        for arm in ARMS:
+            self.pubs[arm] = (
+                node.create_publisher(Image, f'/{arm}/camera/depth/image_rect_raw',
+                                      qos_profile_sensor_data),
+                node.create_publisher(CameraInfo, f'/{arm}/camera/depth/camera_info',
+                                      qos_profile_sensor_data),
+                node.create_publisher(PoseStamped, f'/{arm}/camera_pose', POSE_QOS))
+        self.lock = threading.Lock()
+        self.maps: list = []
+        self.diag: dict[str, str] = {}
+        self.markers = None
+        node.create_subscription(VoxelMap, '/nbv/map', self._on_map, LATCHED_QOS)
+        node.create_subscription(DiagnosticArray, '/diagnostics', self._on_diag, 10)
+        node.create_subscription(MarkerArray, '/nbv/map_markers', self._on_markers,
+                                 LATCHED_QOS)
+        self.capture = node.create_client(Capture, '/nbv/capture')
+        self.save = node.create_client(SaveMap, '/nbv/save_map')
+        self.reset = node.create_client(Trigger, '/nbv/reset_map')
+        self.streaming: dict[str, bool] = {}
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._stream, daemon=True)
+        self._thread.start()
+
+    def _on_map(self, msg) -> None:
+        with self.lock:
+            self.maps.append(msg)
+
+    def _on_diag(self, msg) -> None:
+        for status in msg.status:
+            if status.name == 'mapping_node: fusion':
+                with self.lock:
+                    self.diag = {kv.key: kv.value for kv in status.values}
+
+    def _on_markers(self, msg) -> None:
+        with self.lock:
+            self.markers = msg
+
+    def latest_map(self):
+        with self.lock:
+            return self.maps[-1] if self.maps else None
+
+    def count(self, key: str) -> int:
+        with self.lock:
+            return int(self.diag.get(key, 0))
+
+    # -- publishing ---------------------------------------------------------------------
+    def frame(self, arm: str, *, depth=None, encoding='16UC1', image=None, info=None,
+              pose=None, pose_stamp_offset=0.0) -> None:
+        """Publish one frame of ``arm``: camera pose, camera_info and image, one stamp."""
+        from nbv_mapping import convert
+
+        stamp = self.client.node.get_clock().now()
+        t = stamp.to_msg()
+        T = POSES[arm]
+        if depth is None:
+            depth = render_boxes(SMALL_CAMERA, T)
+        img = image if image is not None else convert.depth_to_image(
+            depth, f'{arm}_camera_depth_optical_frame', t, encoding)
+        img.header.stamp = t
+        cam = info if info is not None else convert.intrinsics_to_camera_info(
+            SMALL_CAMERA, f'{arm}_camera_depth_optical_frame', t)
+        cam.header.stamp = t
+        ps = pose if pose is not None else convert.matrix_to_pose_stamped(T, 'world', t)
+        ps.header.stamp = (stamp + _duration(pose_stamp_offset)).to_msg()
+        image_pub, info_pub, pose_pub = self.pubs[arm]
+        pose_pub.publish(ps)
+        info_pub.publish(cam)
+        image_pub.publish(img)
+
+    def _stream(self) -> None:
+        # Good frames at ~15 Hz for the arms switched on: a camera on a standing arm.
+        while not self._stop.wait(1 / 15):
+            for arm, on in list(self.streaming.items()):
+                if on:
+                    self.frame(arm)
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=2)
+
+
+def _duration(seconds: float):
+    from rclpy.duration import Duration
+    return Duration(nanoseconds=int(seconds * 1e9))
+
+
+def start_mapping(tmp_path, extra=None):
+    """The node's parameters for a test: maps under ``tmp_path``."""
+    return dict(PARAMS, map_dir=str(tmp_path / 'maps'), **(extra or {}))
+
+
+def wait_ready(cell: Cell, timeout: float = 60.0):
+    """The node is up once its latched map arrives (its kernels compile or load first)."""
+    return wait_for(cell.latest_map, timeout, what='the latched /nbv/map')
+
+
+def call(cell: Cell, client, request, timeout: float = 15.0):
+    return cell.client.call(client, request, timeout)
+
+
+def capture(cell: Cell, arms=(), timeout=0.0):
+    from nbv_interfaces.srv import Capture
+    return call(cell, cell.capture, Capture.Request(arms=list(arms), timeout=timeout))
+
+
+# ---- a node shared by the read-only checks of this module --------------------------------
+@pytest.fixture(scope='module')
+def shared(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp('mapping')
+    env = dict(os.environ)
+    env['ROS_DOMAIN_ID'] = str(conftest.free_domain_id())
+    env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    env['PYTHONUNBUFFERED'] = '1'
+    env.setdefault('NUMBA_CACHE_DIR', str(conftest.REPO / '.cache' / 'numba'))
+    pfile = conftest.write_params(tmp / 'params.yaml', '/**', None,
+                                  shared=start_mapping(tmp))
+    log_path = tmp / 'mapping_node.log'
+    with open(log_path, 'wb') as log:
+        proc = subprocess.Popen([str(conftest.VENV_BIN / 'mapping_node'), '--ros-args',
+                                 '--params-file', str(pfile)], env=env, stdout=log,
+                                stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                start_new_session=True, cwd=str(tmp))
+    conftest._STARTED.append(proc)
+    node = conftest.NodeProcess('mapping_node', proc, log_path)
+    client = conftest.RosClient(int(env['ROS_DOMAIN_ID']))
+    cell = Cell(client)
+    try:
+        wait_ready(cell)
+        yield node, cell, tmp
+    finally:
+        cell.close()
+        client.close()
+        node.stop()
+
+
+def test_capture_fuses_one_settled_frame_per_arm(shared):
+    node, cell, _ = shared
+    before = cell.latest_map().revision
+    cell.streaming.update(left=True, right=True)
+    try:
+        r = capture(cell)
+    finally:
+        cell.streaming.update(left=False, right=False)
+    assert r.success, r.message
+    assert sorted(r.arms_fused) == ['left', 'right']
+    assert r.map_revision == before + 2
+    m = wait_for(lambda: (lambda m: m if m.revision == r.map_revision else None)(
+        cell.latest_map()), 10, what='the map of the capture')
+    values = np.frombuffer(m.log_odds, dtype=np.float32)
+    assert np.count_nonzero(values > 0) > 100 and np.count_nonzero(values < 0) > 1000
+    wait_for(lambda: cell.markers is not None and len(cell.markers.markers[0].points) > 100,
+             10, what='occupied voxel markers')
+    wait_for(lambda: cell.count('fused.left') >= 1 and cell.count('fused.right') >= 1, 5,
+             what='diagnostics counting the fused frames')
+
+
+def test_capture_of_an_unknown_arm_fails_naming_it(shared):
+    _, cell, _ = shared
+    r = capture(cell, arms=['middle'])
+    assert not r.success and "'middle'" in r.message and 'left' in r.message
+
+
+def test_capture_times_out_naming_the_arm_and_why(shared):
+    _, cell, _ = shared
+    t0 = time.monotonic()
+    r = capture(cell, arms=['right'], timeout=1.0)
+    assert not r.success
+    assert "arm 'right'" in r.message and 'timed out' in r.message
+    assert 0.9 < time.monotonic() - t0 < 5.0
+
+
+def test_empty_frames_are_fused_as_no_information(shared):
+    _, cell, _ = shared
+    for fill, encoding in ((0.0, '16UC1'), (np.nan, '32FC1'), (np.inf, '32FC1')):
+        before = cell.latest_map().revision
+        depth = np.full((SMALL_CAMERA.height, SMALL_CAMERA.width), fill, np.float32)
+        stop = threading.Event()
+
+        def feed():
+            while not stop.wait(0.05):
+                cell.frame('left', depth=depth, encoding=encoding)
+
+        feeder = threading.Thread(target=feed, daemon=True)
+        feeder.start()
+        try:
+            r = capture(cell, arms=['left'])
+        finally:
+            stop.set()
+            feeder.join()
+        assert r.success, r.message
+        assert r.map_revision == before
+        assert cell.latest_map().revision == before
+
+
+def _bad_image(kind: str):
+    from nbv_mapping import convert
+    from builtin_interfaces.msg import Time
+    img = convert.depth_to_image(render_boxes(SMALL_CAMERA, POSES['left']), 'cam', Time())
+    if kind in ('rgb8', '16UC3', '8UC1'):
+        img.encoding = kind
+    elif kind == 'data_length':
+        img.data = bytes(img.data)[:-2]
+    elif kind == 'step':
+        img.step = img.width * 2 - 2
+        img.data = bytes(img.step * img.height)
+    return img
+
+
+def _info(fx=None, k_entry=None, size=None):
+    from builtin_interfaces.msg import Time
+    from nbv_mapping import convert
+    info = convert.intrinsics_to_camera_info(SMALL_CAMERA, 'cam', Time())
+    k = list(info.k)
+    if fx is not None:
+        k[0] = fx
+    if k_entry is not None:
+        k[k_entry[0]] = k_entry[1]
+    info.k = k
+    if size is not None:
+        info.width, info.height = size
+    return info
+
+
+def _pose(q=None, position=None):
+    from builtin_interfaces.msg import Time
+    from nbv_mapping import convert
+    ps = convert.matrix_to_pose_stamped(POSES['left'], 'world', Time())
+    if q is not None:
+        ps.pose.orientation.x, ps.pose.orientation.y, ps.pose.orientation.z, \
+            ps.pose.orientation.w = q
+    if position is not None:
+        ps.pose.position.x, ps.pose.position.y, ps.pose.position.z = position
+    return ps
+
+
+def _negative_depth():
+    d = render_boxes(SMALL_CAMERA, POSES['left'])
+    d[10:20, 10:20] = -0.3
+    return d
+
+
+BAD_FRAMES = {
+    'encoding rgb8': ('encoding', lambda: {'image': _bad_image('rgb8')}),
+    'encoding 16UC3': ('encoding', lambda: {'image': _bad_image('16UC3')}),
+    'encoding 8UC1': ('encoding', lambda: {'image': _bad_image('8UC1')}),
+    'data length': ('data_length', lambda: {'image': _bad_image('data_length')}),
+    'step too small': ('step', lambda: {'image': _bad_image('step')}),
+    'size not camera_info': ('camera_info', lambda: {'info': _info(size=(320, 240))}),
+    'fx zero': ('camera_info', lambda: {'info': _info(fx=0.0)}),
+    'fx negative': ('camera_info', lambda: {'info': _info(fx=-100.0)}),
+    'K not finite': ('camera_info', lambda: {'info': _info(k_entry=(2, float('nan')))}),
+    'negative 32FC1 depth': ('negative_depth', lambda: {'depth': _negative_depth(),
+                                                        'encoding': '32FC1'}),
+    'zero quaternion': ('pose', lambda: {'pose': _pose(q=(0.0, 0.0, 0.0, 0.0))}),
+    'non-finite quaternion': ('pose', lambda: {'pose': _pose(q=(float('nan'), 0.0, 0.0,
+                                                                1.0))}),
+    'pose far outside the cell': ('pose_outside_cell',
+                                  lambda: {'pose': _pose(position=(5.0, 0.0, 0.5))}),
+    'no pose near the stamp': ('no_pose', lambda: {'pose_stamp_offset': 0.5}),
+}
+
+
+@pytest.mark.parametrize('case', list(BAD_FRAMES))
+def test_bad_frame_is_counted_logged_and_changes_nothing(shared, case):
+    node, cell, _ = shared
+    reason, make = BAD_FRAMES[case]
+    before_rev = cell.latest_map().revision
+    before = cell.count(f'rejected.{reason}')
+    kwargs = make()
+    stop = threading.Event()
+    result = {}
+
+    def feed():
+        while not stop.wait(0.1):
+            cell.frame('left', **kwargs)
+
+    feeder = threading.Thread(target=feed, daemon=True)
+    feeder.start()
+    try:
+        wait_for(lambda: cell.count(f'rejected.{reason}') > before, 10,
+                 what=f'diagnostics counting a {reason} rejection')
+        # A capture waiting while bad frames keep coming: none is fused, and the timeout
+        # message says why.
+        result['r'] = capture(cell, arms=['left'], timeout=1.5)
+    finally:
+        stop.set()
+        feeder.join()
+    assert not result['r'].success and reason in result['r'].message
+    assert node.alive()
+    assert cell.latest_map().revision == before_rev
+    wait_for(lambda: f'({reason},' in node.log(), 5, what=f'a log line naming {reason}')
+
+
+def test_save_map_only_inside_the_map_directory(shared):
+    from nbv_interfaces.srv import SaveMap
+    from nbv_mapping import mapfile
+    _, cell, tmp = shared
+    for bad in ('../escape', 'sub/dir', '/abs/path', '..', '', '.hidden', 'x.txt'):
+        r = call(cell, cell.save, SaveMap.Request(name=bad))
+        assert not r.success and r.message.startswith('refused'), bad
+    r = call(cell, cell.save, SaveMap.Request(name='snapshot'))
+    assert r.success, r.message
+    assert r.path == str((tmp / 'maps' / 'snapshot.npz').resolve())
+    assert mapfile.load_map(r.path).revision == cell.latest_map().revision
+    for name in ('occupied.ply', 'octo.bt'):
+        r = call(cell, cell.save, SaveMap.Request(name=name))
+        assert r.success and (tmp / 'maps' / name).exists(), r.message
+
+
+def test_reset_forgets_the_map_and_raises_the_revision(shared):
+    from std_srvs.srv import Trigger
+    _, cell, _ = shared
+    before = cell.latest_map().revision
+    r = call(cell, cell.reset, Trigger.Request())
+    assert r.success
+    m = wait_for(lambda: (lambda m: m if m.revision == before + 1 else None)(
+        cell.latest_map()), 10, what='the reset map')
+    assert not np.any(np.frombuffer(m.log_odds, dtype=np.float32))
+    assert m.frames_fused == 0
+
+
+# ---- persistence: a node of its own --------------------------------------------------------
+def test_kill_9_after_a_capture_loses_nothing(node_process, ros_client, tmp_path):
+    params = start_mapping(tmp_path)
+    node = node_process('mapping_node', params=params)
+    cell = Cell(ros_client)
+    try:
+        wait_ready(cell)
+        cell.streaming.update(left=True)
+        r = capture(cell, arms=['left'])
+        assert r.success, r.message
+        cell.streaming.update(left=False)
+        before = wait_for(lambda: (lambda m: m if m.revision == r.map_revision else None)(
+            cell.latest_map()), 10, what='the captured map')
+        node.kill9()
+        with cell.lock:
+            cell.maps.clear()
+        node_process('mapping_node', params=params)
+        after = wait_ready(cell)
+        assert after.revision == before.revision == r.map_revision
+        assert after.frames_fused == before.frames_fused
+        assert np.array_equal(np.frombuffer(after.log_odds, np.float32),
+                              np.frombuffer(before.log_odds, np.float32))
+    finally:
+        cell.close()
+
+
+def test_continuous_mode_fuses_frames_at_the_configured_rate(node_process, ros_client,
+                                                            tmp_path):
+    node_process('mapping_node', params=start_mapping(
+        tmp_path, {'fuse_mode': 'continuous', 'max_fuse_rate': 4.0, 'persist': False}))
+    cell = Cell(ros_client)
+    try:
+        first = wait_ready(cell).revision
+        t0 = time.monotonic()
+        cell.streaming.update(left=True)      # 15 frames per second
+        wait_for(lambda: cell.count('fused.left') >= 4, 20, what='four fused frames')
+        fused, elapsed = cell.count('fused.left'), time.monotonic() - t0
+        assert fused <= 4.0 * elapsed + 1
+        assert cell.latest_map().revision > first
+        assert not capture(cell, arms=['left']).success
+    finally:
+        cell.close()
+    assert not (tmp_path / 'maps' / 'mapping_state.npz').exists()   # persist off
