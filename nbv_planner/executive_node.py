@@ -17,6 +17,7 @@ from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.node import Node
 from rclpy.task import Future
 from sensor_msgs.msg import PointCloud2
+from std_srvs.srv import Trigger
 
 from nbv_common.cell import ParamSpec
 from nbv_common.node_main import main_with
@@ -45,6 +46,8 @@ NODE_SPECS = (
     ParamSpec('capture_timeout', 10.0, 'Wait for a capture [s]', min=0.1, max=3600.0),
     ParamSpec('map_timeout', 10.0, 'Wait for the map revision a capture reported [s]',
               min=0.1, max=3600.0),
+    ParamSpec('reset_map', True, 'Start every goal from an empty map (/nbv/reset_map), as '
+              'each trial of the paper does; false continues the map there is'),
     ParamSpec('save_map', True, 'Save the map through /nbv/save_map when a goal ends'),
     ParamSpec('map_name_prefix', 'reconstruction', 'Saved maps are named PREFIX-<seconds>'),
 )
@@ -81,6 +84,7 @@ class ExecutiveNode(Node):
         self._plan = self.create_client(PlanViews, '/nbv/plan', callback_group=self._group)
         self._capture = self.create_client(Capture, '/nbv/capture', callback_group=self._group)
         self._save = self.create_client(SaveMap, '/nbv/save_map', callback_group=self._group)
+        self._reset = self.create_client(Trigger, '/nbv/reset_map', callback_group=self._group)
         self.create_subscription(VoxelMap, '/nbv/map', self._on_map, LATCHED_QOS,
                                  callback_group=self._group)
         self.create_subscription(PointCloud2, '/reference/points', self._on_reference,
@@ -161,6 +165,10 @@ class ExecutiveNode(Node):
             self.get_logger().info(
                 f'reconstruct: T={views}, criterion {criterion}, strategy {strategy}, '
                 f'seed {goal.seed}')
+            if self.params['reset_map']:
+                response = await self._call(self._reset, Trigger.Request(), 30.0, 'reset map')
+                if not response.success:
+                    raise StepFailed(f'reset map: {response.message}')
             done = 0
             for view in range(1, views + 1):
                 if goal_handle.is_cancel_requested:
@@ -198,6 +206,11 @@ class ExecutiveNode(Node):
     async def _take_view(self, view: int, criterion: str, strategy: str, seed: int
                          ) -> tuple[list[str], list[int]]:
         arms = list(self.cell.arm_names)
+        if view == 1:
+            # The arms' drivers may have just come up: give them the move timeout to be heard.
+            await self._until(lambda: all(self._known(arm) for arm in arms),
+                              self.params['move_timeout'],
+                              'view 1: waiting for every arm\'s camera pose and candidates')
         if view == 1 and self.params['first_view'] == 'current':
             indices = [self._nearest_candidate(arm) for arm in arms]
         else:
@@ -214,6 +227,11 @@ class ExecutiveNode(Node):
                 raise StepFailed(f'view {view}: dispatch: {outcome.message}')
         await self._capture_view(view, arms)
         return arms, indices
+
+    def _known(self, arm: str) -> bool:
+        with self._latest.lock:
+            has_candidates = len(self._latest.candidates.get(arm, ())) > 0
+        return has_candidates and self.dispatcher.current_pose(arm) is not None
 
     def _nearest_candidate(self, arm: str) -> int:
         """Index of the candidate of ``arm`` nearest its current camera pose (-1: none known)."""
@@ -295,15 +313,25 @@ class ExecutiveNode(Node):
 
     # ---- waiting without blocking the executor --------------------------------------------
     async def _call(self, client, request, timeout: float, step: str):
-        if not client.service_is_ready():
-            ready = Future()
-            poll = self.create_timer(0.05, lambda: client.service_is_ready() and not ready.done()
-                                     and ready.set_result(True), callback_group=self._group)
-            try:
-                await self._await(ready, timeout, f'{step}: service {client.srv_name}')
-            finally:
-                self.destroy_timer(poll)
+        await self._until(client.service_is_ready, timeout, f'{step}: service {client.srv_name}')
         return await self._await(client.call_async(request), timeout, step)
+
+    async def _until(self, condition, timeout: float, step: str) -> None:
+        """Await ``condition()`` becoming true, polled every 50 ms, for at most ``timeout`` [s]."""
+        if condition():
+            return
+        ready = Future()
+
+        def poll() -> None:
+            if not ready.done() and condition():
+                ready.set_result(True)
+
+        timer = self.create_timer(0.05, poll, callback_group=self._group)
+        try:
+            await self._await(ready, timeout, step)
+        finally:
+            timer.cancel()
+            self.destroy_timer(timer)
 
     async def _await(self, future: Future, timeout: float, step: str):
         """Await ``future`` for at most ``timeout`` [s]; StepFailed naming ``step`` after that."""

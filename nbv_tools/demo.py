@@ -15,6 +15,8 @@ import subprocess
 import sys
 import time
 
+import yaml
+
 REPO = Path(__file__).resolve().parent.parent
 
 
@@ -26,9 +28,15 @@ def main() -> int:
     env['PYTHONUNBUFFERED'] = '1'
     out = REPO / 'out' / 'demo'
     out.mkdir(parents=True, exist_ok=True)
-    config = REPO / 'config' / 'cell.yaml'
-    print(f"[demo] graph on {config.relative_to(REPO)}, ROS_DOMAIN_ID={env['ROS_DOMAIN_ID']}, "
-          'discovery LOCALHOST', flush=True)
+    base = REPO / 'config' / 'cell.yaml'
+    # The default cell, with the mapping node's maps kept beside the demo's other outputs.
+    doc = yaml.safe_load(base.read_text())
+    doc.setdefault('mapping_node', {}).setdefault('ros__parameters', {})['map_dir'] = str(
+        out / 'maps')
+    config = out / 'cell.yaml'
+    config.write_text(yaml.safe_dump(doc, sort_keys=False))
+    print(f"[demo] graph on {base.relative_to(REPO)} (maps in out/demo/maps), "
+          f"ROS_DOMAIN_ID={env['ROS_DOMAIN_ID']}, discovery LOCALHOST", flush=True)
     log = open(out / 'graph.log', 'w')
     graph = subprocess.Popen([str(bin_dir / 'nbv'), 'launch', str(config)], env=env,
                              stdout=log, stderr=subprocess.STDOUT, start_new_session=True)

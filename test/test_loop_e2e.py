@@ -156,9 +156,11 @@ def test_cancel_keeps_the_map_consistent_and_a_new_goal_succeeds(graph, ros_clie
     # The map holds exactly the views taken: two arms per view.
     wait_for(lambda: 'map' in box and box['map'].frames_fused == 2 * done, 20,
              what=f'the map of {done} views')
+    # The next goal starts from an empty map (reset_map) and takes its two views.
     second = ActionRun(ros_client, views=2, seed=5).wait()
     assert second.result.success, second.result.message
-    assert box['map'].frames_fused == 2 * (done + 2)
+    wait_for(lambda: box['map'].frames_fused == 4, 20, what='the map of the second goal')
+    assert second.result.entropy[0] > second.result.entropy[1]
 
 
 def test_an_arm_that_never_arrives_fails_the_goal_cleanly(graph, ros_client):
