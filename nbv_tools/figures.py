@@ -74,13 +74,23 @@ def plot_reconstruction(grid: VoxelGrid, camera_poses: dict[str, Sequence[np.nda
     colours = ['tab:red', 'tab:blue', 'tab:orange', 'tab:purple', 'tab:brown']
     for k, (arm, poses) in enumerate(camera_poses.items()):
         colour = colours[k % len(colours)]
+        # A pose visited again gets one marker labelled with every view taken there.
+        stops: list[tuple[np.ndarray, list[int]]] = []
         for view, T in enumerate(poses, start=1):
             T = np.asarray(T)
+            for seen, views in stops:
+                if np.allclose(seen, T, atol=1e-6):
+                    views.append(view)
+                    break
+            else:
+                stops.append((T, [view]))
+        for n, (T, views) in enumerate(stops):
             eye, axis = T[:3, 3], T[:3, 2]
             ax.scatter(*eye, color=colour, s=40, depthshade=False,
-                       label=f'{arm} camera' if view == 1 else None)
+                       label=f'{arm} camera' if n == 0 else None)
             ax.quiver(*eye, *(axis * 0.15), color=colour, linewidth=1.2)
-            ax.text(*(eye + np.array([0, 0, 0.03])), str(view), color=colour, fontsize=8)
+            ax.text(*(eye + np.array([0, 0, 0.03])), ','.join(map(str, views)), color=colour,
+                    fontsize=8)
     lo, hi = grid.origin, grid.max_corner
     all_pts = [lo, hi] + [np.asarray(T)[:3, 3] for ps in camera_poses.values() for T in ps]
     pts = np.array(all_pts)
@@ -92,7 +102,8 @@ def plot_reconstruction(grid: VoxelGrid, camera_poses: dict[str, Sequence[np.nda
     ax.set_xlabel('x [m]')
     ax.set_ylabel('y [m]')
     ax.set_zlabel('z [m]')
-    ax.view_init(elev=35, azim=-60)
+    # Looking along -x: the arms, on opposite sides in y, stand left and right of the table.
+    ax.view_init(elev=28, azim=-15)
     if camera_poses:
         ax.legend(loc='upper left')
     ax.set_title(title or f'reconstruction: {len(idx)} occupied voxels at '
