@@ -1,6 +1,7 @@
 """Named QoS profiles of the cell's topics (see docs/ros-interface.md)."""
-from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy,
-                       qos_profile_sensor_data)
+from rclpy.duration import Duration
+from rclpy.qos import (DurabilityPolicy, HistoryPolicy, LivelinessPolicy, QoSProfile,
+                       ReliabilityPolicy, qos_profile_sensor_data)
 
 # Depth and camera_info: best effort, keep last, as camera drivers publish them; a late frame
 # is worth less than the next one.
@@ -22,3 +23,18 @@ TARGET_QOS = QoSProfile(depth=1, history=HistoryPolicy.KEEP_LAST,
 LATCHED_QOS = QoSProfile(depth=1, history=HistoryPolicy.KEEP_LAST,
                          reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+# How long the map publisher may go unheard before its subscribers count the map as stale [s].
+MAP_LIVELINESS_LEASE = 2.0
+
+# /nbv/map: latched like LATCHED_QOS, and with an automatic liveliness lease, so that a
+# subscriber learns within the lease that the mapping node is gone or cut off (a latched map
+# that merely stopped changing looks the same as a dead publisher otherwise). DDS matches an
+# offered lease up to the requested one: a subscriber that watches liveliness (the planner)
+# uses MAP_QOS and so needs publishers that offer a lease of at most this; subscribers that do
+# not care (LATCHED_QOS, infinite lease) match any publisher.
+MAP_QOS = QoSProfile(depth=1, history=HistoryPolicy.KEEP_LAST,
+                     reliability=ReliabilityPolicy.RELIABLE,
+                     durability=DurabilityPolicy.TRANSIENT_LOCAL,
+                     liveliness=LivelinessPolicy.AUTOMATIC,
+                     liveliness_lease_duration=Duration(seconds=MAP_LIVELINESS_LEASE))

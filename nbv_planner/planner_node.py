@@ -18,6 +18,7 @@ import time
 from geometry_msgs.msg import PoseArray
 import numpy as np
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
+from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import ColorRGBA
@@ -26,7 +27,7 @@ from visualization_msgs.msg import Marker, MarkerArray
 from nbv_common.cell import ParameterError, ParamSpec, TypedListSpec
 from nbv_common.node_main import main_with
 from nbv_common.params import load_parameters
-from nbv_common.qos import LATCHED_QOS
+from nbv_common.qos import LATCHED_QOS, MAP_QOS
 from nbv_interfaces.msg import VoxelMap
 from nbv_interfaces.srv import PlanViews
 from nbv_mapping import convert
@@ -96,8 +97,12 @@ class PlannerNode(Node):
 
         self._io_group = MutuallyExclusiveCallbackGroup()
         self._service_group = ReentrantCallbackGroup()
-        self.create_subscription(VoxelMap, '/nbv/map', self._on_map, LATCHED_QOS,
-                                 callback_group=self._io_group)
+        # The map's liveliness tells a map that stopped changing from a mapping node that is
+        # gone or cut off: plans on the latter's last map are refused as stale.
+        self._map_lost_at: float | None = None   # set when the last live publisher is lost
+        self.create_subscription(
+            VoxelMap, '/nbv/map', self._on_map, MAP_QOS, callback_group=self._io_group,
+            event_callbacks=SubscriptionEventCallbacks(liveliness=self._on_map_liveliness))
         self._markers = self.create_publisher(MarkerArray, self.params['markers_topic'],
                                               LATCHED_QOS)
         self._candidate_pubs = {}
@@ -128,6 +133,15 @@ class PlannerNode(Node):
     def _on_map(self, msg: VoxelMap) -> None:
         with self._lock:
             self._map_msg = msg
+
+    def _on_map_liveliness(self, event) -> None:
+        with self._lock:
+            if event.alive_count > 0:
+                self._map_lost_at = None
+            elif self._map_lost_at is None:
+                self._map_lost_at = time.monotonic()
+        state = 'alive' if event.alive_count > 0 else 'lost'
+        self.get_logger().info(f'/nbv/map publisher {state} ({event.alive_count} alive)')
 
     def _on_candidates(self, arm: str, msg: PoseArray) -> None:
         try:
@@ -187,8 +201,14 @@ class PlannerNode(Node):
             msg = self._map_msg
             candidates = self._candidates
             version = self._candidates_version
+            lost_at = self._map_lost_at
         if msg is None:
             raise ValueError('no map received on /nbv/map yet')
+        if lost_at is not None:
+            raise ValueError(
+                f'the map is stale: no live publisher on /nbv/map for '
+                f'{time.monotonic() - lost_at:.1f} s (last map revision {msg.revision}); is the '
+                'mapping node running and reachable?')
         missing = [a for a in arms if a not in candidates]
         if missing:
             raise ValueError(f"arm(s) {', '.join(missing)} have no candidates (waiting for "

@@ -46,10 +46,10 @@ def start_planner(node_process, **params):
 
 
 def publish_map(ros_client, grid, cell):
-    from nbv_common.qos import LATCHED_QOS
+    from nbv_common.qos import MAP_QOS
     from nbv_interfaces.msg import VoxelMap
     from nbv_mapping import convert
-    pub = ros_client.node.create_publisher(VoxelMap, '/nbv/map', LATCHED_QOS)
+    pub = ros_client.node.create_publisher(VoxelMap, '/nbv/map', MAP_QOS)
     pub.publish(convert.grid_to_voxelmap(grid, cell.world_frame,
                                          ros_client.node.get_clock().now().to_msg()))
     return pub
