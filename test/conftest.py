@@ -216,6 +216,20 @@ def ros_client(ros_env):
     client.close()
 
 
+def pytest_sessionstart(session):
+    """Compile the numba kernels into the shared cache once, before any node starts.
+
+    On a clean clone every node process would otherwise compile the same kernels at the same
+    time on 2 cores, and their first answers would come tens of seconds late.
+    """
+    os.environ.setdefault('NUMBA_CACHE_DIR', str(REPO / '.cache' / 'numba'))
+    from nbv_mapping.fusion import DepthIntegrator
+    from nbv_planner import strategies
+
+    DepthIntegrator(1.5).warm_up()
+    strategies.warm_up()
+
+
 def pytest_sessionfinish(session, exitstatus):
     """Fail the run if a process a test started is still alive (and end it)."""
     left = [p for p in _STARTED if p.poll() is None]

@@ -298,7 +298,8 @@ BAD_FRAMES = {
                                                                 1.0))}),
     'pose far outside the cell': ('pose_outside_cell',
                                   lambda: {'pose': _pose(position=(5.0, 0.0, 0.5))}),
-    'no pose near the stamp': ('no_pose', lambda: {'pose_stamp_offset': 0.5}),
+    # Poses stamped far from every frame: 0.5 s would let frame k+5 meet pose k's stamp.
+    'no pose near the stamp': ('no_pose', lambda: {'pose_stamp_offset': -100.0}),
 }
 
 

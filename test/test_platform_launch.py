@@ -74,6 +74,9 @@ def test_launch_respawns_marked_nodes(node_process, ros_client, tmp_path):
              what='restart line')
     second = wait_for(lambda: [p for p in _child_pids(launcher, 'executive_node')
                                if p != first[0]], 10, what='new child')
+    # Stop it only once it is up: a SIGINT during Python's start-up is a crash, not a stop.
+    wait_for(lambda: launcher.log().count('executive ready') >= 2, 30,
+             what='the restarted node to be ready')
     assert second and launcher.alive()
     launcher.proc.send_signal(signal.SIGTERM)
     assert launcher.proc.wait(timeout=15) == 0, launcher.log()
