@@ -134,6 +134,19 @@ class PlannerNode(Node):
         with self._lock:
             self._map_msg = msg
 
+    def _excluded(self, request: PlanViews.Request) -> dict[str, list[int]]:
+        """arm -> pose indices the request excludes (exclude_arms[i], exclude_poses[i])."""
+        if len(request.exclude_arms) != len(request.exclude_poses):
+            raise ValueError(f'exclude_arms ({len(request.exclude_arms)}) and exclude_poses '
+                             f'({len(request.exclude_poses)}) must pair up one to one')
+        out: dict[str, list[int]] = {}
+        for arm, pose in zip(request.exclude_arms, request.exclude_poses):
+            if arm not in self.cell.arm_names:
+                raise ValueError(f"exclude_arms names unknown arm '{arm[:64]}'; the cell has: "
+                                 f"{', '.join(self.cell.arm_names)}")
+            out.setdefault(arm, []).append(int(pose))
+        return out
+
     def _on_map_liveliness(self, event) -> None:
         with self._lock:
             if event.alive_count > 0:
@@ -197,6 +210,7 @@ class PlannerNode(Node):
                              f"has: {', '.join(self.cell.arm_names)}")
         if len(set(arms)) != len(arms):
             raise ValueError(f'each arm may appear once, got {arms}')
+        excluded = self._excluded(request)
         with self._lock:
             msg = self._map_msg
             candidates = self._candidates
@@ -210,6 +224,11 @@ class PlannerNode(Node):
                 f'{time.monotonic() - lost_at:.1f} s (last map revision {msg.revision}); is the '
                 'mapping node running and reachable?')
         missing = [a for a in arms if a not in candidates]
+        if not missing:
+            for arm, poses in excluded.items():
+                if arm in candidates and max(poses) >= len(candidates[arm]):
+                    raise ValueError(f'excluded pose {max(poses)} of arm {arm} does not exist; '
+                                     f'the arm has {len(candidates[arm])} candidates')
         if missing:
             raise ValueError(f"arm(s) {', '.join(missing)} have no candidates (waiting for "
                              f"{', '.join(self.cell.topic('candidates', a) for a in missing)})")
@@ -217,7 +236,7 @@ class PlannerNode(Node):
             grid = self._grid_of(msg)
             scores = self._scores(grid, candidates, version, criterion)
             plan = search(scores, strategy, arms, int(request.seed), self.forbidden,
-                          self.params['joint_limit'])
+                          self.params['joint_limit'], excluded)
         self._publish_markers(plan, candidates)
         return plan, [candidates[a][i] for a, i in zip(plan.arms, plan.pose_indices)]
 

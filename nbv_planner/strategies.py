@@ -20,7 +20,7 @@ that no allowed tuple satisfies raises :class:`InfeasiblePlan`.
 """
 from __future__ import annotations
 
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 import math
 import time
@@ -116,8 +116,12 @@ class _Constraints:
     """Forbidden pairs as index sets between arm positions 0..n-1 of one plan."""
 
     def __init__(self, arms: Sequence[str], counts: Sequence[int],
-                 forbidden: Iterable[ForbiddenPair]) -> None:
+                 forbidden: Iterable[ForbiddenPair],
+                 excluded: Mapping[str, Iterable[int]] | None = None) -> None:
         pos = {a: i for i, a in enumerate(arms)}
+        # Poses an arm may not take at all (visited ones, say), per arm position.
+        self.excluded = [sorted({int(p) for p in (excluded or {}).get(a, ()) if 0 <= int(p) < k})
+                         for a, k in zip(arms, counts)]
         self.pairs: set[tuple[int, int, int, int]] = set()
         for f in forbidden:
             if f.arm_a not in pos or f.arm_b not in pos:
@@ -133,24 +137,29 @@ class _Constraints:
     def allowed(self, level: int, prefix: Sequence[int]) -> np.ndarray:
         """(k_level,) bool: candidates of arm ``level`` allowed with ``prefix`` (arms < level)."""
         ok = np.ones(self.counts[level], dtype=bool)
+        ok[self.excluded[level]] = False
         for (i, a, j, b) in self.pairs:
             if j == level and i < level and prefix[i] == a:
                 ok[b] = False
         return ok
 
     def tuple_allowed(self, combo: Sequence[int]) -> bool:
+        if any(c in ex for c, ex in zip(combo, self.excluded)):
+            return False
         return not any(combo[i] == a and combo[j] == b for (i, a, j, b) in self.pairs)
 
 
 def search(scores: CandidateScores, strategy: str = 'joint', arms: Sequence[str] | None = None,
            seed: int = 0, forbidden: Iterable[ForbiddenPair] = (),
-           joint_limit: int = DEFAULT_JOINT_LIMIT) -> Plan:
+           joint_limit: int = DEFAULT_JOINT_LIMIT,
+           excluded: Mapping[str, Iterable[int]] | None = None) -> Plan:
     """Choose one candidate per arm on scored candidates.
 
     Args:
         arms: arms to plan for, in this order; None = all of ``scores``.
         seed: seed of ``random``.
         forbidden: pose pairs the arms cannot hold together.
+        excluded: arm -> pose indices that arm may not take (e.g. poses it visited).
         joint_limit: largest |S| the joint search accepts.
 
     Raises:
@@ -169,7 +178,7 @@ def search(scores: CandidateScores, strategy: str = 'joint', arms: Sequence[str]
         raise ValueError(f'each arm may appear once, got {list(arms)}')
     t0 = time.perf_counter()
     counts = [scores.counts[a] for a in arms]
-    cons = _Constraints(arms, counts, forbidden)
+    cons = _Constraints(arms, counts, forbidden, excluded)
     ids = [scores.view_ids(a) for a in arms]
     f_levels = [scores.gains[a] for a in arms]
     if strategy == 'joint':
@@ -221,14 +230,20 @@ def _joint(scores: CandidateScores, ids: list[np.ndarray], cons: _Constraints
     forbidden = np.zeros((views.num_views, views.num_views), dtype=np.bool_)
     for (i, a, j, b) in cons.pairs:
         forbidden[first[i] + a, first[j] + b] = forbidden[first[j] + b, first[i] + a] = True
+    # An excluded pose of a later arm is forbidden with every pose of the first arm; the first
+    # arm's own excluded poses are dropped from the kernel's per-candidate results below.
+    for level in range(1, len(ids)):
+        for p in cons.excluded[level]:
+            forbidden[first[0]:first[0] + counts[0], first[level] + p] = True
     best_g, best_t, evaluated = _joint_kernel(views.offsets, views.indices, views.values,
                                               views.num_voxels, first, counts, forbidden)
+    best_g[cons.excluded[0]] = -np.inf
     # Per first-arm candidate the kernel kept its lexicographically first best tuple; the
     # first of the overall maxima over ascending first-arm candidates is the answer.
     k = int(np.argmax(best_g))
     if not np.isfinite(best_g[k]):
         raise InfeasiblePlan('every combination of candidate poses contains a forbidden pose '
-                             'pair')
+                             'pair or an excluded pose')
     return tuple(int(c) for c in best_t[k]), float(best_g[k]), int(evaluated.sum())
 
 
@@ -351,7 +366,7 @@ def _sequential(scores: CandidateScores, ids: list[np.ndarray], f_levels: list[n
     found = descend(0, [], np.zeros(views.num_voxels, dtype=np.float32), 0.0)
     if found is None:
         raise InfeasiblePlan('every combination of candidate poses contains a forbidden pose '
-                             'pair')
+                             'pair or an excluded pose')
     return found[0], found[1], counter[0]
 
 
@@ -382,7 +397,7 @@ def _random(scores: CandidateScores, ids: list[np.ndarray], cons: _Constraints,
     combo = descend(0, [])
     if combo is None:
         raise InfeasiblePlan('every combination of candidate poses contains a forbidden pose '
-                             'pair')
+                             'pair or an excluded pose')
     return combo, _gain_of(scores, ids, combo), 1
 
 

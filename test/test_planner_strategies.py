@@ -217,3 +217,38 @@ def test_plan_views_end_to_end_on_a_random_map():
                         stride=2)
     assert single.arms == ('right',)
     assert single.pose_indices == (int(np.argmax(single.candidate_gains['right'])),)
+
+
+def _restricted(dense, excluded):
+    """The instance without the excluded poses, and each arm's kept pose indices."""
+    keep = {a: [p for p in range(len(v)) if p not in excluded.get(a, ())]
+            for a, v in dense.items()}
+    return {a: dense[a][keep[a]] for a in dense}, keep
+
+
+@pytest.mark.parametrize('strategy', STRATEGIES)
+def test_excluded_poses_are_never_chosen(strategy):
+    for seed in range(8):
+        for arms in (1, 2, 3):
+            dense = random_instance(400 + seed, arms=arms, k=4)
+            scores = scores_from_dense(dense)
+            free = search(scores, strategy, seed=seed)
+            # Exclude what the unconstrained plan chose, for every arm (the visited poses).
+            excluded = {a: [p, (p + 2) % 4] for a, p in zip(free.arms, free.pose_indices)}
+            plan = search(scores, strategy, seed=seed, excluded=excluded)
+            for a, p in zip(plan.arms, plan.pose_indices):
+                assert p not in excluded[a]
+            if strategy in ('joint', 'independent', 'greedy'):
+                # The same as planning on the instance without those poses.
+                sub, keep = _restricted(dense, excluded)
+                alone = search(scores_from_dense(sub), strategy, seed=seed)
+                assert plan.pose_indices == tuple(keep[a][p] for a, p in
+                                                  zip(alone.arms, alone.pose_indices))
+                assert plan.gain == pytest.approx(alone.gain, rel=1e-6)
+
+
+@pytest.mark.parametrize('strategy', STRATEGIES)
+def test_excluding_every_pose_of_an_arm_says_so(strategy):
+    scores = scores_from_dense(random_instance(7, arms=2, k=3))
+    with pytest.raises(InfeasiblePlan, match='excluded'):
+        search(scores, strategy, excluded={'arm1': [0, 1, 2]})
