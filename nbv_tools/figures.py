@@ -165,6 +165,20 @@ def plot_view_panels(panels: Sequence[tuple[str, dict]], path: str | Path, ylabe
         fig.suptitle(title, fontsize=10)
     fig.tight_layout(rect=(0, 0.05, 1, 0.97 if title else 1))
     path = Path(path)
-    fig.savefig(path)
+    _save_palette_png(fig, path)
     plt.close(fig)
     return path
+
+
+def _save_palette_png(fig, path: Path, colors: int = 128) -> None:
+    """Save as an indexed-colour PNG: line plots lose nothing visible at 128 colours and the
+    file shrinks about fourfold (the experiment's figures are committed to the repository)."""
+    import io
+
+    from PIL import Image
+
+    buf = io.BytesIO()
+    fig.savefig(buf, format='png')
+    buf.seek(0)
+    with Image.open(buf) as im:
+        im.convert('RGB').quantize(colors=colors).save(path, format='PNG', optimize=True)

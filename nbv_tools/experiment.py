@@ -1,0 +1,592 @@
+"""The paper's offline comparison (Lauri et al., Sec. V) in one process pool, without ROS.
+
+A *cell* of the experiment is one (scene, trial): every method of the cell starts from the same
+random first view (one candidate pose per arm, seeded by (seed, scene, trial)). A method's
+trial is the paper's protocol on a scene bag: an empty grid; fuse the first view's recorded
+frames (one pose per arm); then for t = 2..T plan on the current grid with the method and fuse
+the frames the bag holds for the chosen pose of each arm. By default an arm does not return to
+a pose it has visited (see :class:`ExperimentConfig`). After each view the map's entropy
+H(X) [bits] and surface coverage (reference points within 1 cm of an occupied voxel) are
+recorded, with the chosen pose indices, the planned gain and the plan time.
+
+The planning, fusion and metrics are the core functions the nodes call
+(:mod:`nbv_planner.information`, :mod:`nbv_planner.strategies`, :mod:`nbv_mapping.fusion`,
+:mod:`nbv_mapping.metrics`). Two things make the grid fast without changing any number:
+
+- Within a cell, methods that have fused the same views in the same order hold the same map,
+  so maps and candidate scores are memoised by that history: at t = 2 all methods share one
+  map and one score per criterion, and methods that choose alike keep sharing. ``plan_s`` is
+  the time the plan took when it was computed (what a node would spend), not the lookup.
+- VE needs only which voxels each candidate's rays cross, which does not depend on the map:
+  those casts are made once per scene and worker; each VE plan only gathers entropies.
+
+Results are rows of ``steps.csv`` (columns :func:`step_columns`); a re-run skips the
+(scene, trial, method) triples already complete there.
+"""
+from __future__ import annotations
+
+from collections.abc import Callable, Iterable, Sequence
+import csv
+from dataclasses import asdict, dataclass, field
+import json
+import math
+import os
+from pathlib import Path
+import time
+
+import numpy as np
+
+# name -> (strategy, criterion); order = the order of tables and legends
+METHODS = {
+    'G_OA': ('joint', 'oa'),
+    'G_VE': ('joint', 've'),
+    'F_OA': ('independent', 'oa'),
+    'F_VE': ('independent', 've'),
+    'random': ('random', None),
+}
+DEFAULT_SCENES = tuple(range(1, 9))
+# Planning ray stride [px] of the experiment by default: full density (stride 2 on the D435)
+# costs ~4x the casting time, over the 5-minute budget of the full grid on two cores; see
+# docs/results.md for how often stride 4 picks the full-density plan.
+DEFAULT_STRIDE = 4
+BASE_COLUMNS = ('scene', 'trial', 'method', 'view', 'entropy', 'coverage', 'plan_s', 'gain')
+RUN_FILE = 'run.json'
+STEPS_FILE = 'steps.csv'
+
+
+class ExperimentError(ValueError):
+    """The experiment cannot run as asked (bad options, a results folder of another run)."""
+
+
+@dataclass(frozen=True)
+class ExperimentConfig:
+    """What to run.
+
+    ``stride`` None = each view's full-density stride (raycast default). ``revisit`` False:
+    an arm does not return to a pose it has visited (the paper plans "the remaining sequence
+    of poses to visit"); True lets the planners choose any pose at every step.
+    """
+
+    scenes: tuple[int, ...] = DEFAULT_SCENES
+    trials: int = 20
+    methods: tuple[str, ...] = tuple(METHODS)
+    views: int = 6
+    seed: int = 0
+    stride: int | None = DEFAULT_STRIDE
+    pose_error_mm: float = 0.0
+    pose_error_deg: float = 0.0
+    revisit: bool = False
+    workers: int = 2
+    cache_dir: str | None = None
+
+    def __post_init__(self) -> None:
+        if not self.scenes or len(set(self.scenes)) != len(self.scenes):
+            raise ExperimentError(f'scenes must be distinct scene numbers, got {self.scenes}')
+        unknown = [m for m in self.methods if m not in METHODS]
+        if unknown or not self.methods:
+            raise ExperimentError(f'methods must be among {", ".join(METHODS)}, got '
+                                  f'{", ".join(self.methods) or "none"}')
+        if self.trials < 1 or self.views < 1 or self.workers < 1:
+            raise ExperimentError('trials, views and workers must be at least 1, got '
+                                  f'{self.trials}, {self.views}, {self.workers}')
+        if self.stride is not None and self.stride < 1:
+            raise ExperimentError(f'stride must be >= 1 (or None: full density), got '
+                                  f'{self.stride}')
+        if not (self.pose_error_mm >= 0 and self.pose_error_deg >= 0):
+            raise ExperimentError('pose errors must be >= 0')
+
+    def identity(self) -> dict:
+        """The settings that decide the numbers (not which cells run or how many workers)."""
+        return {'views': self.views, 'seed': self.seed, 'stride': self.stride,
+                'pose_error_mm': self.pose_error_mm, 'pose_error_deg': self.pose_error_deg,
+                'revisit': self.revisit}
+
+
+# ---- one scene, loaded once per worker ----------------------------------------------------
+
+@dataclass
+class SceneData:
+    """A scene bag decoded for the experiment.
+
+    Attributes:
+        number: scene number (1-based).
+        arms: arm names, sorted (fusion and planning order).
+        candidates: arm -> (k, 4, 4) float64 T_world_cam.
+        frames: (arm, pose index) -> list of ((H, W) float32 depth [m], (4, 4) recorded pose).
+        intrinsics: the depth camera model (all arms share it).
+        reference: (N, 3) float32 reference surface points [m, world].
+        iou: the scene's overlap IoU from the bag's metadata (nan if absent).
+    """
+
+    number: int
+    arms: tuple[str, ...]
+    candidates: dict[str, np.ndarray]
+    frames: dict[tuple[str, int], list[tuple[np.ndarray, np.ndarray]]]
+    intrinsics: object
+    reference: np.ndarray
+    iou: float
+    ve_casts: dict = field(default_factory=dict)  # stride -> ViewCasts of all candidates
+
+
+def scene_bag(number: int, config: ExperimentConfig):
+    """Path of the (cached, generated if missing) bag of default scene ``number``."""
+    from nbv_scene.scenebag import scene_bag_path
+
+    return scene_bag_path(number, pose_error_mm=config.pose_error_mm,
+                          pose_error_deg=config.pose_error_deg, cache_dir=config.cache_dir)
+
+
+def load_scene(number: int, config: ExperimentConfig) -> SceneData:
+    from nbv_scene.scenebag import load_scene_bag
+
+    bag = load_scene_bag(scene_bag(number, config))
+    arms = tuple(sorted(bag.arms))
+    frames = {}
+    for arm in arms:
+        rec = bag.arms[arm]
+        for k, pf in enumerate(rec.poses):
+            frames[arm, k] = [(pf.depth(i), np.asarray(pf.pose, dtype=np.float64))
+                              for i in range(len(pf.frames))]
+    intrinsics = bag.arms[arms[0]].intrinsics
+    iou = float(bag.info.get('nbv.iou', 'nan'))
+    return SceneData(number, arms, {a: bag.arms[a].candidates for a in arms}, frames,
+                     intrinsics, np.asarray(bag.reference, dtype=np.float32), iou)
+
+
+# ---- one cell: all methods of one (scene, trial) ------------------------------------------
+
+def first_view(scene: SceneData, seed: int, trial: int) -> tuple[int, ...]:
+    """The random first view of a trial: one uniform pose index per arm, seeded."""
+    rng = np.random.default_rng([seed, scene.number, trial, 0])
+    return tuple(int(rng.integers(len(scene.candidates[a]))) for a in scene.arms)
+
+
+def random_seed(seed: int, scene: int, trial: int, view: int) -> int:
+    """Seed of the random method's draw at one step (the same for every run of the cell)."""
+    return int(np.random.SeedSequence([seed, scene, trial, view]).generate_state(1)[0])
+
+
+class _Cell:
+    """Maps, metrics and scores of one (scene, trial), memoised by the fused-view history."""
+
+    def __init__(self, scene: SceneData, config: ExperimentConfig, cell_cfg, integrator,
+                 coverage: Callable) -> None:
+        self.scene, self.config, self.cell_cfg = scene, config, cell_cfg
+        self.integrator, self.coverage = integrator, coverage
+        self.maps: dict[tuple, tuple] = {}     # history -> (grid, entropy, coverage)
+        self.scores: dict[tuple, tuple] = {}   # (history, criterion) -> (scores, seconds)
+        self.frames_fused = 0
+        self.plans_made = 0
+
+    def state(self, history: tuple[tuple[int, ...], ...]):
+        """(grid, entropy, coverage) after fusing the views of ``history`` in order."""
+        if history in self.maps:
+            return self.maps[history]
+        from nbv_mapping.metrics import entropy
+
+        if len(history) == 1:
+            grid = self.cell_cfg.make_grid()
+        else:
+            grid = self.state(history[:-1])[0].copy()
+        for arm, k in zip(self.scene.arms, history[-1]):
+            for depth, pose in self.scene.frames[arm, k]:
+                self.integrator.integrate(grid, depth, self.scene.intrinsics, pose)
+                self.frames_fused += 1
+        result = (grid, float(entropy(grid)), float(self.coverage(grid)))
+        self.maps[history] = result
+        return result
+
+    def open_poses(self, history) -> dict[str, np.ndarray]:
+        """arm -> (k',) int64 pose indices the arm may take next, ascending."""
+        out = {}
+        for i, arm in enumerate(self.scene.arms):
+            k = np.arange(len(self.scene.candidates[arm]))
+            if not self.config.revisit:
+                k = k[~np.isin(k, [v[i] for v in history])]
+            out[arm] = k
+        return out
+
+    def score(self, history, criterion: str):
+        """(CandidateScores of the open poses, seconds to compute them), memoised."""
+        key = (history, criterion)
+        if key not in self.scores:
+            grid = self.state(history)[0]
+            open_poses = self.open_poses(history)
+            t0 = time.perf_counter()
+            if criterion == 've':
+                scores = score_ve_cached(self.scene, grid, open_poses, self.config.stride,
+                                         self.cell_cfg.max_range)
+            else:
+                from nbv_planner.information import score_candidates
+
+                scores = score_candidates(
+                    grid, {a: self.scene.candidates[a][k] for a, k in open_poses.items()},
+                    self.scene.intrinsics, self.cell_cfg.max_range, criterion,
+                    self.config.stride)
+            self.scores[key] = (scores, time.perf_counter() - t0)
+        return self.scores[key]
+
+    def plan(self, history, method: str, view: int, trial: int):
+        """(pose indices, gain [bits], plan seconds) of ``method`` after ``history``.
+
+        Only the open poses are scored and searched (without revisits, a visited pose cannot
+        be chosen, so casting it would be wasted); indices are mapped back to the arm's full
+        candidate set. Ties still go to the lowest pose index. The random method draws
+        without scoring (its gain is nan): it reads no map.
+        """
+        from nbv_planner.strategies import search
+
+        strategy, criterion = METHODS[method]
+        open_poses = self.open_poses(history)
+        if strategy == 'random':
+            scores, seconds = unscored(self.scene.arms, open_poses), 0.0
+        else:
+            scores, seconds = self.score(history, criterion)
+        t0 = time.perf_counter()
+        plan = search(scores, strategy, self.scene.arms,
+                      seed=random_seed(self.config.seed, self.scene.number, trial, view))
+        self.plans_made += 1
+        chosen = tuple(int(open_poses[a][k]) for a, k in zip(self.scene.arms,
+                                                            plan.pose_indices))
+        gain = math.nan if strategy == 'random' else plan.gain
+        return chosen, gain, seconds + time.perf_counter() - t0
+
+
+def _layout(arms: Sequence[str], counts: Sequence[int]):
+    """first_view and counts dicts of CandidateScores for views stored arm after arm."""
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(int)
+    return dict(zip(arms, starts.tolist())), dict(zip(arms, [int(c) for c in counts]))
+
+
+def unscored(arms: Sequence[str], open_poses: dict[str, np.ndarray]):
+    """CandidateScores with no voxel information: all the random strategy needs."""
+    from nbv_planner.information import CandidateScores, SparseViews
+
+    first, counts = _layout(arms, [len(open_poses[a]) for a in arms])
+    n = sum(counts.values())
+    views = SparseViews(np.zeros(n + 1, np.int64), np.zeros(0, np.int32),
+                        np.zeros(0, np.float32), 1, 've')
+    return CandidateScores(tuple(arms), first, counts, views,
+                           {a: np.zeros(k) for a, k in counts.items()}, 've',
+                           {a: np.ones(k, np.int32) for a, k in counts.items()})
+
+
+def _select_casts(casts, view_ids: np.ndarray):
+    """The ViewCasts of the views ``view_ids`` only, in that order."""
+    from nbv_planner.raycast import ViewCasts
+
+    spans = [(int(casts.offsets[j]), int(casts.offsets[j + 1])) for j in view_ids]
+    offsets = np.zeros(len(spans) + 1, dtype=np.int64)
+    np.cumsum([b - a for a, b in spans], out=offsets[1:])
+    return ViewCasts(offsets, np.concatenate([casts.indices[a:b] for a, b in spans]),
+                     np.concatenate([casts.p_vis[a:b] for a, b in spans]),
+                     casts.strides[view_ids], casts.rays[view_ids], casts.legacy,
+                     casts.num_voxels)
+
+
+def score_ve_cached(scene: SceneData, grid, open_poses: dict[str, np.ndarray],
+                    stride: int | None, max_range: float):
+    """VE scores of the open poses from casts made once per scene and stride.
+
+    The same numbers as ``score_candidates(grid, open candidates, ..., 've', stride)``: VE
+    reads only which voxels a view's rays cross (full-length casts, no early stop), which
+    depends on the geometry, not on the map.
+    """
+    from nbv_planner.information import (CandidateScores, entropy_bits, view_gains,
+                                         voxel_information)
+    from nbv_planner.raycast import cast_views, occupancy_probability
+
+    if stride not in scene.ve_casts:
+        poses = np.concatenate([scene.candidates[a] for a in scene.arms])
+        t0 = time.perf_counter()
+        scene.ve_casts[stride] = (cast_views(grid, poses, scene.intrinsics, max_range, stride),
+                                  time.perf_counter() - t0)
+    casts, cast_s = scene.ve_casts[stride]
+    t0 = time.perf_counter()
+    first_all, _ = _layout(scene.arms, [len(scene.candidates[a]) for a in scene.arms])
+    ids = np.concatenate([first_all[a] + open_poses[a] for a in scene.arms]).astype(np.int64)
+    sub = _select_casts(casts, ids)
+    views = voxel_information(sub, entropy_bits(occupancy_probability(grid)), 've')
+    f = view_gains(views)
+    first, counts = _layout(scene.arms, [len(open_poses[a]) for a in scene.arms])
+    gains = {a: f[first[a]:first[a] + counts[a]].copy() for a in scene.arms}
+    strides = {a: sub.strides[first[a]:first[a] + counts[a]].copy() for a in scene.arms}
+    return CandidateScores(tuple(scene.arms), first, counts, views, gains, 've', strides,
+                           {'cast': 0.0, 'cast_once': cast_s,
+                            'information': time.perf_counter() - t0}, int(grid.revision))
+
+
+def run_cell(scene: SceneData, trial: int, methods: Sequence[str], config: ExperimentConfig,
+             cell_cfg, integrator, coverage: Callable) -> tuple[list[dict], dict]:
+    """Every method of ``methods`` on one (scene, trial); rows of steps.csv and counters."""
+    if not config.revisit:
+        fewest = min(len(c) for c in scene.candidates.values())
+        if len(scene.arms) < 2 or config.views > fewest:
+            raise ExperimentError(
+                f'without revisits every arm needs a new pose per view and the exclusion needs '
+                f'two arms: {config.views} views, {len(scene.arms)} arm(s) with at least '
+                f'{fewest} poses; allow revisits or plan fewer views')
+    cell = _Cell(scene, config, cell_cfg, integrator, coverage)
+    start = first_view(scene, config.seed, trial)
+    rows = []
+    for method in methods:
+        history = (start,)
+        chosen, gain, plan_s = start, math.nan, math.nan
+        for view in range(1, config.views + 1):
+            if view > 1:
+                chosen, gain, plan_s = cell.plan(history, method, view, trial)
+                history = history + (tuple(chosen),)
+            _, h, c = cell.state(history)
+            row = {'scene': scene.number, 'trial': trial, 'method': method, 'view': view,
+                   'entropy': h, 'coverage': c, 'plan_s': plan_s, 'gain': gain}
+            row.update({f'pose_{a}': int(k) for a, k in zip(scene.arms, chosen)})
+            rows.append(row)
+    counters = {'plans': cell.plans_made, 'scores': len(cell.scores),
+                'frames': cell.frames_fused, 'maps': len(cell.maps)}
+    return rows, counters
+
+
+# ---- workers ------------------------------------------------------------------------------
+
+_WORKER: dict = {}
+
+
+def _worker_init(config: ExperimentConfig) -> None:
+    # One numba thread per process: the pool already keeps every core busy, and nested
+    # parallel regions would only contend.
+    import numba
+
+    numba.set_num_threads(1)
+    _WORKER.clear()
+    _WORKER['config'] = config
+
+
+def _worker_context():
+    """Per-process state built once: cell config, integrator, warmed kernels."""
+    if 'cell' not in _WORKER:
+        from nbv_common.cell import CellConfig
+        from nbv_mapping.fusion import DepthIntegrator
+        from nbv_planner.information import warm_up
+
+        cell_cfg = CellConfig.default()
+        _WORKER['cell'] = cell_cfg
+        _WORKER['integrator'] = DepthIntegrator(cell_cfg.max_range)
+        _WORKER['scenes'] = {}
+        warm_up()
+    return _WORKER['cell'], _WORKER['integrator']
+
+
+def _scene_for_worker(number: int):
+    """The scene's data and coverage function, loaded once per worker (the last two kept)."""
+    from nbv_mapping.metrics import surface_coverage
+
+    scenes = _WORKER['scenes']
+    if number not in scenes:
+        if len(scenes) >= 2:
+            scenes.pop(next(iter(scenes)))
+        scene = load_scene(number, _WORKER['config'])
+        reference = scene.reference
+
+        def coverage(grid, reference=reference):
+            return surface_coverage(grid, reference)
+
+        scenes[number] = (scene, coverage)
+    return scenes[number]
+
+
+def _run_task(task: tuple[int, int, tuple[str, ...]]) -> tuple[int, int, list[dict], dict]:
+    number, trial, methods = task
+    t0 = time.perf_counter()
+    cell_cfg, integrator = _worker_context()
+    scene, coverage = _scene_for_worker(number)
+    rows, counters = run_cell(scene, trial, methods, _WORKER['config'], cell_cfg, integrator,
+                              coverage)
+    counters['seconds'] = time.perf_counter() - t0
+    counters['pid'] = os.getpid()
+    return number, trial, rows, counters
+
+
+def _prepare_bag(args: tuple[int, ExperimentConfig]) -> tuple[int, float, list[str]]:
+    """Generate the scene's bag if the cache lacks it; its IoU and arm names."""
+    from nbv_scene.scenebag import load_scene_bag
+
+    number, config = args
+    bag = load_scene_bag(scene_bag(number, config))
+    return number, float(bag.info.get('nbv.iou', 'nan')), sorted(bag.arms)
+
+
+# ---- results files ------------------------------------------------------------------------
+
+def step_columns(arms: Iterable[str]) -> list[str]:
+    return list(BASE_COLUMNS) + [f'pose_{a}' for a in arms]
+
+
+def _format(value) -> str:
+    if isinstance(value, float):
+        return 'nan' if math.isnan(value) else repr(value)  # round-trips exactly
+    return str(value)
+
+
+def read_steps(path: Path) -> list[dict]:
+    """Rows of a steps.csv with numeric fields parsed; rows that do not parse are dropped."""
+    if not path.exists():
+        return []
+    rows = []
+    with open(path, newline='') as f:
+        for raw in csv.DictReader(f):
+            try:
+                row = dict(raw)
+                for key in ('scene', 'trial', 'view'):
+                    row[key] = int(raw[key])
+                for key in ('entropy', 'coverage', 'plan_s', 'gain'):
+                    row[key] = float(raw[key])
+                for key in raw:
+                    if key.startswith('pose_'):
+                        row[key] = int(raw[key])
+            except (TypeError, ValueError, KeyError):
+                continue  # a line cut short by an interrupted run
+            rows.append(row)
+    return rows
+
+
+def complete_triples(rows: Iterable[dict], views: int) -> set[tuple[int, int, str]]:
+    """(scene, trial, method) whose views 1..``views`` are all present."""
+    seen: dict[tuple[int, int, str], set[int]] = {}
+    for r in rows:
+        seen.setdefault((r['scene'], r['trial'], r['method']), set()).add(r['view'])
+    full = set(range(1, views + 1))
+    return {k for k, v in seen.items() if full <= v}
+
+
+def _check_run_file(out: Path, config: ExperimentConfig, fresh: bool) -> list[dict]:
+    """Refuse a folder holding results of other settings; return its earlier runs' records."""
+    path = out / RUN_FILE
+    identity = config.identity()
+    runs: list[dict] = []
+    if path.exists() and not fresh:
+        try:
+            old = json.loads(path.read_text())
+        except (OSError, ValueError):
+            old = {}
+        if old.get('identity') is not None and old['identity'] != identity:
+            raise ExperimentError(
+                f'{out} holds results of other settings ({old["identity"]}); these are '
+                f'{identity}: use another --out or --fresh')
+        runs = list(old.get('runs', []))
+    _write_run_file(path, config, runs)
+    return runs
+
+
+def _write_run_file(path: Path, config: ExperimentConfig, runs: list[dict]) -> None:
+    path.write_text(json.dumps({'identity': config.identity(), 'config': asdict(config),
+                                'runs': runs}, indent=2) + '\n')
+
+
+# ---- the whole run ------------------------------------------------------------------------
+
+@dataclass
+class RunReport:
+    """What a run did: cells run and skipped, wall time, work counters, scene IoUs."""
+
+    cells_run: int = 0
+    cells_skipped: int = 0
+    seconds: float = 0.0
+    prepare_seconds: float = 0.0
+    plans: int = 0
+    scores: int = 0
+    frames: int = 0
+    ious: dict[int, float] = field(default_factory=dict)
+    arms: list[str] = field(default_factory=list)
+    rows: list[dict] = field(default_factory=list)
+    history: list[dict] = field(default_factory=list)  # run.json records, this run last
+
+    def record(self, config: ExperimentConfig) -> dict:
+        """This run as a run.json record."""
+        return {'finished': time.strftime('%Y-%m-%d %H:%M:%S'), 'cells_run': self.cells_run,
+                'cells_skipped': self.cells_skipped, 'seconds': round(self.seconds, 2),
+                'prepare_seconds': round(self.prepare_seconds, 2), 'plans': self.plans,
+                'scorings': self.scores, 'frames_fused': self.frames,
+                'workers': config.workers, 'scenes': list(config.scenes),
+                'trials': config.trials, 'methods': list(config.methods)}
+
+
+def run_experiment(config: ExperimentConfig, out: str | Path, fresh: bool = False,
+                   progress: Callable[[int, int, int, int, dict], None] | None = None
+                   ) -> RunReport:
+    """Run the missing cells of ``config`` into ``out``; return the report and all rows.
+
+    ``progress(done, total, scene, trial, counters)`` is called as each cell finishes.
+    """
+    import multiprocessing as mp
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    earlier_runs = _check_run_file(out, config, fresh)
+    steps_path = out / STEPS_FILE
+    if fresh and steps_path.exists():
+        steps_path.unlink()
+    existing = read_steps(steps_path)
+    done = complete_triples(existing, config.views)
+    existing = [r for r in existing if (r['scene'], r['trial'], r['method']) in done
+                and r['view'] <= config.views]
+    tasks = []
+    for number in config.scenes:
+        for trial in range(config.trials):
+            todo = tuple(m for m in config.methods if (number, trial, m) not in done)
+            if todo:
+                tasks.append((number, trial, todo))
+    report = RunReport(cells_skipped=len(config.scenes) * config.trials - len(tasks))
+    t_start = time.perf_counter()
+    bag_jobs = [(n, config) for n in config.scenes]
+    if not tasks:  # nothing to run: only the IoUs for the summary, no pool
+        _collect_bags(report, map(_prepare_bag, bag_jobs))
+        report.prepare_seconds = time.perf_counter() - t_start
+    else:
+        ctx = mp.get_context('spawn')  # no forked numba thread pools
+        workers = max(1, min(config.workers, len(tasks)))
+        with ctx.Pool(workers, initializer=_worker_init, initargs=(config,)) as pool:
+            # Bags first (generated once per machine, then cached), a scene per worker.
+            _collect_bags(report, pool.imap_unordered(_prepare_bag, bag_jobs))
+            report.prepare_seconds = time.perf_counter() - t_start
+            _rewrite_steps(steps_path, existing, report.arms)
+            with open(steps_path, 'a', newline='') as f:
+                writer = csv.DictWriter(f, step_columns(report.arms))
+                for k, (number, trial, rows, counters) in enumerate(
+                        pool.imap_unordered(_run_task, tasks)):
+                    for r in rows:
+                        writer.writerow({c: _format(r[c]) for c in writer.fieldnames})
+                    f.flush()
+                    existing.extend(rows)
+                    report.cells_run += 1
+                    report.plans += counters['plans']
+                    report.scores += counters['scores']
+                    report.frames += counters['frames']
+                    if progress is not None:
+                        progress(k + 1, len(tasks), number, trial, counters)
+    report.seconds = time.perf_counter() - t_start
+    report.history = earlier_runs + [report.record(config)]
+    _write_run_file(out / RUN_FILE, config, report.history)
+    wanted = set(config.scenes)
+    report.rows = [r for r in existing if r['scene'] in wanted and r['method'] in
+                   config.methods and r['trial'] < config.trials]
+    return report
+
+
+def _collect_bags(report: RunReport, results: Iterable[tuple[int, float, list[str]]]) -> None:
+    for number, iou, arms in results:
+        report.ious[number] = iou
+        if report.arms and arms != report.arms:
+            raise ExperimentError(f'scene {number} has arms {arms}, the others {report.arms}')
+        report.arms = arms
+
+
+def _rewrite_steps(path: Path, rows: list[dict], arms: Sequence[str]) -> None:
+    """Write the kept rows (complete triples only) atomically, so that a line cut short by
+    an interrupted run does not linger and an interruption now loses nothing."""
+    tmp = path.with_suffix('.csv.partial')
+    with open(tmp, 'w', newline='') as f:
+        writer = csv.DictWriter(f, step_columns(arms))
+        writer.writeheader()
+        for r in rows:
+            writer.writerow({c: _format(r[c]) for c in writer.fieldnames})
+    os.replace(tmp, path)

@@ -1,0 +1,178 @@
+"""Theorem 1 and Proposition 1 of the paper, checked exactly on enumerable random scenes.
+
+Each instance: 4..7 voxels with independent priors, two sensors with three candidate views of
+one to three first-hit rays each, so every expected information gain is an exact sum over all
+occupancy configurations (nbv_planner.theory).
+"""
+import numpy as np
+import pytest
+
+from nbv_planner.information import SparseViews, tuple_gain
+from nbv_planner.theory import RayModel, binary_entropy, random_model
+
+TOL = 1e-9
+
+
+def instances(seed, count, **kwargs):
+    rng = np.random.default_rng(seed)
+    for _ in range(count):
+        yield random_model(rng, num_voxels=int(rng.integers(4, 8)), **kwargs)
+
+
+# (horizon, instance shape): with 3 candidates per sensor three steps can visit every view, so
+# T = 3 gets 4 candidates of one short ray each, or every policy would reveal all there is.
+THEOREM_CASES = {
+    2: dict(candidates=3),
+    3: dict(candidates=4, rays_per_view=(1, 1), ray_length=(1, 3)),
+}
+
+
+@pytest.mark.parametrize('horizon', sorted(THEOREM_CASES))
+def test_theorem_1_closed_loop_greedy_gets_half_the_best_open_loop(horizon):
+    rng = np.random.default_rng(100 + horizon)
+    ratios, unsaturated = [], 0
+    for k in range(60):
+        m = random_model(rng, num_voxels=int(rng.integers(4 + 3 * (horizon - 2),
+                                                          8 + 2 * (horizon - 2))),
+                         **THEOREM_CASES[horizon])
+        greedy = m.greedy_closed_loop_gain(horizon)
+        best_open, seq = m.best_open_loop(horizon)
+        assert len(seq) == horizon
+        # the fast open-loop evaluation agrees with the outcome-partition one
+        assert best_open == pytest.approx(
+            m.information_gain([v for a in seq for v in m.action_views(a)]), abs=1e-9)
+        assert best_open > 0.0
+        assert greedy >= 0.5 * best_open - TOL
+        # sanity of the searches: nothing beats the best closed-loop policy (the exhaustive
+        # search is the slow one: a sample of instances), nothing gains more than H(X)
+        if k % (6 if horizon == 2 else 20) == 0:
+            optimal = m.optimal_closed_loop_gain(horizon)
+            assert greedy <= optimal + TOL
+            assert best_open <= optimal + TOL
+        assert greedy <= m.prior_entropy() + TOL
+        unsaturated += best_open < m.information_gain(m.all_views()) - 1e-9
+        ratios.append(greedy / best_open)
+    assert min(ratios) >= 0.5
+    # not a trivial check: on some instances T views cannot reveal all that all views can,
+    # and greedy differs from the best open loop, both ways
+    assert unsaturated >= 5
+    assert min(ratios) < 1.0 - 1e-6 and max(ratios) > 1.0 + 1e-6
+
+
+def test_greedy_with_one_step_is_the_best_single_action():
+    for m in instances(7, 20):
+        best = max(m.information_gain(m.action_views(a)) for a in m.joint_actions())
+        assert m.greedy_closed_loop_gain(1) == pytest.approx(best, abs=1e-12)
+        assert m.best_open_loop(1)[0] == pytest.approx(best, abs=1e-12)
+
+
+def nested_samples(rng, ground, count):
+    """(A, B, m) with A a subset of B and m outside B, drawn from the list ``ground``."""
+    n = len(ground)
+    for _ in range(count):
+        order = rng.permutation(n)
+        m = ground[order[0]]
+        b_size = int(rng.integers(0, n))
+        a_size = int(rng.integers(0, b_size + 1))
+        b = [ground[i] for i in order[1:1 + b_size]]
+        yield b[:a_size], b, m
+
+
+def worst_margins(f, ground, rng, count):
+    """Smallest f(B) - f(A) and smallest [f(A+m) - f(A)] - [f(B+m) - f(B)] over samples."""
+    mono, sub = np.inf, np.inf
+    for a, b, m in nested_samples(rng, ground, count):
+        fa, fb = f(a), f(b)
+        mono = min(mono, fb - fa)
+        sub = min(sub, (f(a + [m]) - fa) - (f(b + [m]) - fb))
+    return mono, sub
+
+
+def test_information_gain_is_monotone_and_submodular_over_single_views():
+    rng = np.random.default_rng(11)
+    for m in instances(12, 40):
+        mono, sub = worst_margins(m.information_gain, m.all_views(), rng, 40)
+        assert mono >= -TOL
+        assert sub >= -TOL
+
+
+def test_information_gain_is_monotone_and_submodular_over_joint_actions():
+    # the ground set of Problem 1: joint pose tuples, each contributing both sensors' images
+    rng = np.random.default_rng(13)
+    for m in instances(14, 30):
+        def f(actions, m=m):
+            return m.information_gain([v for a in actions for v in m.action_views(a)])
+        mono, sub = worst_margins(f, m.joint_actions(), rng, 40)
+        assert mono >= -TOL
+        assert sub >= -TOL
+
+
+def test_the_sampled_check_catches_a_function_that_is_not_submodular():
+    # the square of the gain is monotone but supermodular-leaning: the same sampling must find
+    # a violation, or the two tests above would prove nothing
+    rng = np.random.default_rng(15)
+    worst = min(worst_margins(lambda a, m=m: m.information_gain(a) ** 2, m.all_views(), rng,
+                              40)[1] for m in instances(16, 10))
+    assert worst < -0.1
+
+
+def planner_views(m, views):
+    """The planner's SparseViews holding the OA values of ``views`` on the model's priors."""
+    h = binary_entropy(m.priors)
+    offsets, indices, values = [0], [], []
+    for view in views:
+        vi = m.visibility(view) * h
+        idx = np.flatnonzero(vi > 0)
+        indices.append(idx)
+        values.append(vi[idx])
+        offsets.append(offsets[-1] + len(idx))
+    return SparseViews(np.array(offsets, np.int64),
+                       np.concatenate(indices).astype(np.int32),
+                       np.concatenate(values).astype(np.float32), m.num_voxels, 'oa')
+
+
+def test_joint_oa_bounds_the_exact_joint_gain_from_below_and_the_sum_from_above():
+    # With voxel-disjoint rays per view, p_vis of a voxel is exactly P(the view reveals it), so
+    # for a joint action: max_i P(i reveals v) <= P(some sensor reveals v) <= sum_i, i.e.
+    # G_OA <= I(X; Y_s) <= F_OA(s^1) + F_OA(s^2). The planner's G (information.tuple_gain)
+    # must agree with eq. 7 evaluated here.
+    checked = 0
+    for k, m in enumerate(instances(17, 30, disjoint_rays=True)):
+        for a, action in enumerate(m.joint_actions()):
+            views = m.action_views(action)
+            exact = m.information_gain(views)
+            g = m.occlusion_aware_score(views, joint=True)
+            f_sum = m.occlusion_aware_score(views, joint=False)
+            assert g <= exact + TOL
+            assert exact <= f_sum + TOL
+            if a == k % 9:  # the compiled planner code costs ~10 ms a call: one per instance
+                planner_g = tuple_gain(planner_views(m, views), [0, 1])
+                assert planner_g == pytest.approx(g, abs=1e-5)
+            for view in views:  # one sensor alone: OA is its exact expected gain
+                assert m.occlusion_aware_score([view], joint=True) == pytest.approx(
+                    m.information_gain([view]), abs=1e-10)
+            checked += 1
+    assert checked == 30 * 9
+
+
+def test_theorem_1_on_a_hand_made_greedy_trap():
+    # greedy 5 bits against an open-loop 6: ratio 5/6, within the bound (see test_theory_exact)
+    priors = np.array([0.5] * 6 + [0.0])
+    a = tuple((v,) for v in (1, 2, 4, 5))
+    b = tuple((v,) for v in (0, 1, 2))
+    c = tuple((v,) for v in (3, 4, 5))
+    m = RayModel(priors, ((a, b, c), (((6,),),)))
+    ratio = m.greedy_closed_loop_gain(2) / m.best_open_loop(2)[0]
+    assert ratio == pytest.approx(5.0 / 6.0)
+
+
+def test_the_joint_score_g_is_monotone_and_submodular_too():
+    # eq. 7 sums the per-voxel max over the views taken: a weighted max-coverage function,
+    # which is what lets the planner's greedy strategy claim its 1/2 bound
+    rng = np.random.default_rng(19)
+    for m in instances(20, 20):
+        def g(views, m=m):
+            return m.occlusion_aware_score(views, joint=True) if views else 0.0
+        mono, sub = worst_margins(g, m.all_views(), rng, 40)
+        assert mono >= -TOL
+        assert sub >= -TOL
