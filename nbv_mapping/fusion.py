@@ -14,7 +14,9 @@ speed figures of ``nbv bench mapping``):
    footprint is read from a small per-frame pyramid of dilated depth images (one lookup per
    voxel), at the level whose window matches the footprint's size. Voxels whose footprint only
    grazes the image (centre outside, footprint partly inside) count as seen, as the rays at
-   the image border cross them.
+   the image border cross them. Each row of voxels is clipped to its seen interval and to the
+   box of image tiles with a return nearby (beyond it no voxel can be missed), so the frame's
+   no-return areas (sky above the table) cost nothing.
 
 Depth values of 0, NaN or +-inf are no return and change nothing (REP 117 / REP 118). Updates
 are float32 additions clamped to the model's bounds, the arithmetic OctoMap's nodes use, so a
@@ -95,7 +97,6 @@ class DepthIntegrator:
         # cache; a stamp value is reused only after the array was cleared.
         if self._stamps.size != num_voxels + 1:
             self._stamps = np.zeros(num_voxels + 1, dtype=np.uint8)
-            self._hit_list = np.zeros(num_voxels + 1, dtype=np.int32)
             self._stamp = 0
         self._stamp += 1
         if self._stamp > 255:
@@ -166,7 +167,7 @@ class DepthIntegrator:
         G[:3, 3] = (T[:3, 3] - grid.origin) / res
         valid, hits, misses, changed, negative = fuse_frame(
             depth, self._a_cols, self._a_sq, self._b_rows, G.astype(np.float32), nx, ny, nz,
-            np.float32(min(limit, 3.0e38)), self._stamps, stamp, self._hit_list, self._lookup,
+            np.float32(min(limit, 3.0e38)), self._stamps, stamp, self._lookup,
             self._offsets, self._widths, self._heights, self._coarse, self._coarse_offsets,
             self._row, self._levels, self._iota, float(intrinsics.fx), float(intrinsics.fy),
             float(intrinsics.cx), float(intrinsics.cy), _rigid_inverse(T), grid.origin, res,
@@ -227,13 +228,18 @@ def check_pose(T_world_cam: np.ndarray) -> np.ndarray:
     T = np.ascontiguousarray(T_world_cam, dtype=np.float64)
     if T.shape != (4, 4) or not np.isfinite(T).all():
         raise ValueError(f'T_world_cam must be a finite (4, 4) matrix, got shape {T.shape}')
-    R = T[:3, :3]
-    off = R.T @ R
-    off[0, 0] -= 1.0
-    off[1, 1] -= 1.0
-    off[2, 2] -= 1.0
-    if (np.abs(off).max() > 1e-6 or np.dot(np.cross(R[:, 0], R[:, 1]), R[:, 2]) < 0
-            or T[3, 0] != 0.0 or T[3, 1] != 0.0 or T[3, 2] != 0.0 or T[3, 3] != 1.0):
+    # On Python floats: numpy's small-array calls (np.cross above all) cost far more than the
+    # arithmetic, and this runs once per frame.
+    (r00, r01, r02, _), (r10, r11, r12, _), (r20, r21, r22, _), last = T.tolist()
+    cols = ((r00, r10, r20), (r01, r11, r21), (r02, r12, r22))
+    worst = 0.0
+    for i in range(3):
+        for j in range(3):
+            dot = cols[i][0] * cols[j][0] + cols[i][1] * cols[j][1] + cols[i][2] * cols[j][2]
+            worst = max(worst, abs(dot - (1.0 if i == j else 0.0)))
+    det = (r00 * (r11 * r22 - r21 * r12) - r10 * (r01 * r22 - r21 * r02)
+           + r20 * (r01 * r12 - r11 * r02))
+    if worst > 1e-6 or det < 0 or last != [0.0, 0.0, 0.0, 1.0]:
         raise ValueError('T_world_cam must be a rigid transform (orthonormal rotation, '
                          'last row 0 0 0 1)')
     return T
@@ -242,8 +248,9 @@ def check_pose(T_world_cam: np.ndarray) -> np.ndarray:
 def _rigid_inverse(T: np.ndarray) -> np.ndarray:
     """Inverse (4, 4) of a rigid transform."""
     inv = np.eye(4)
-    inv[:3, :3] = T[:3, :3].T
-    inv[:3, 3] = -T[:3, :3].T @ T[:3, 3]
+    R = T[:3, :3]
+    inv[:3, :3] = R.T
+    inv[:3, 3] = R.T @ -T[:3, 3]
     return inv
 
 

@@ -37,17 +37,18 @@ def world_points(depth, a_cols, b_rows, T, out):
 
 
 @njit(cache=True, error_model='numpy', fastmath={'nsz', 'contract'})
-def _stamp_hits(depth, a_cols, a_sq, b_rows, T, nx, ny, nz, limit, stamps, stamp, hit_list,
-                returns):
-    """Stamp the voxel holding each return within range, listing it once in ``hit_list``, and
-    copy the returns into ``returns`` (H * W, no return -> 0); return (returns, voxels listed,
-    negative finite depths seen).
+def _stamp_hits(depth, a_cols, a_sq, b_rows, T, nx, ny, nz, limit, stamps, stamp, returns,
+                tiles):
+    """Stamp the voxel holding each return within range, copy the returns into ``returns``
+    (H * W, no return -> 0) and their maxima over 2 x 2 tiles into ``tiles`` (the first level
+    of the footprint pyramid, made while the rows are in cache); return (returns, negative
+    finite depths seen).
 
     ``T`` maps optical-frame points to grid coordinates (world, shifted to the grid origin and
     divided by the resolution), so a return's voxel is the floor of its coordinates. Each row
-    is computed branch-free (vector code), then stamped in order, so that a voxel holding many
-    returns is listed once; pixels without a hit point at the spare last slot of ``stamps``,
-    stamped beforehand.
+    is computed branch-free (vector code), then stamped unconditionally (no load, no branch:
+    a voxel holding many returns is simply stamped many times); pixels without a hit point at
+    the spare last slot of ``stamps``. ``_apply_hits`` finds the stamped voxels afterwards.
     """
     height, width = depth.shape
     dummy = _F32(nx * ny * nz)
@@ -57,23 +58,24 @@ def _stamp_hits(depth, a_cols, a_sq, b_rows, T, nx, ny, nz, limit, stamps, stamp
     t10, t11, t12, t13 = T[1, 0], T[1, 1], T[1, 2], T[1, 3]
     t20, t21, t22, t23 = T[2, 0], T[2, 1], T[2, 2], T[2, 3]
     slots = np.empty(width, dtype=np.int32)
-    stamps[nx * ny * nz] = stamp
-    valid = 0
-    listed = 0
-    negative = 0
+    # Per-column counts (float32, exact below 2^24 rows) rather than two running sums: a sum
+    # carried across the row would keep the loop from using all eight float32 lanes.
+    valid_cols = np.zeros(width, dtype=np.float32)
+    negative_cols = np.zeros(width, dtype=np.float32)
+    flat_depth = depth.reshape(-1)
     for v in range(height):
         b = b_rows[v]
         g0, g1, g2 = t01 * b + t02, t11 * b + t12, t21 * b + t22
         bb1 = b * b + one
-        row_valid = 0
-        row_negative = 0
         base = v * width
+        row = flat_depth[base:base + width]
+        out = returns[base:base + width]
         for u in range(width):
-            d = depth[v, u]
+            d = row[u]
             returned = (d > zero) & (d < inf)  # 0, NaN, -inf, +inf: no return
-            row_valid += returned
-            row_negative += (d < zero) & (d > -inf)
-            returns[base + u] = d if returned else zero
+            valid_cols[u] += one if returned else zero
+            negative_cols[u] += one if (d < zero) & (d > -inf) else zero
+            out[u] = d if returned else zero
             a = a_cols[u]
             f0 = t03 + d * (t00 * a + g0)
             f1 = t13 + d * (t10 * a + g1)
@@ -84,29 +86,62 @@ def _stamp_hits(depth, a_cols, a_sq, b_rows, T, nx, ny, nz, limit, stamps, stamp
             # The flat index in float32 (exact below 2^24 voxels): AVX2 has no int64 multiply.
             flat = np.floor(f0) + nxf * np.floor(f1) + nxyf * np.floor(f2)
             slots[u] = np.int32(flat if ok else dummy)
-        valid += row_valid
-        negative += row_negative
         for u in range(width):
-            slot = slots[u]
-            if stamps[slot] != stamp:  # rare: the first return in this voxel
-                stamps[slot] = stamp
-                hit_list[listed] = slot
-                listed += 1
-    return valid, listed, negative
+            stamps[slots[u]] = stamp
+        tile_width = (width + 1) // 2
+        if v % 2 == 1:
+            _max_down(returns[base - width:base + width], width, 2,
+                      tiles[(v // 2) * tile_width:(v // 2 + 1) * tile_width])
+        elif v == height - 1:  # an odd last row pairs with itself
+            _max_down(out, width, 1, tiles[(v // 2) * tile_width:(v // 2 + 1) * tile_width])
+    valid = 0
+    negative = 0
+    for u in range(width):
+        valid += int(valid_cols[u])
+        negative += int(negative_cols[u])
+    return valid, negative
 
 
 @njit(cache=True, error_model='numpy')
-def _apply_hits(log_odds, hit_list, listed, l_hit, l_max):
-    """One hit for each listed voxel; return (hits, changed)."""
+def _apply_hits(log_odds, stamps, stamp, l_hit, l_max):
+    """One hit for each voxel stamped ``stamp`` (``stamps`` has one spare slot past the grid's
+    voxels, ignored); return (hits, changed).
+
+    The stamps are read eight at a time as uint64 words: a word holds no stamped voxel when no
+    byte of it equals ``stamp`` (the has-zero-byte test on word ^ stamp pattern), which is the
+    case for nearly all words.
+    """
     flat = log_odds.reshape(-1)
+    n = flat.size
+    words = n // 32 * 4  # in groups of four words (32 voxels), tested with one branch
+    lanes = stamps[:words * 8].view(np.uint64)
+    low = np.uint64(0x0101010101010101)
+    high = np.uint64(0x8080808080808080)
+    pattern = low * np.uint64(stamp)
+    hits = 0
     changed = 0
-    for i in range(listed):
-        s = hit_list[i]
-        old = flat[s]
-        new = min(old + l_hit, l_max)
-        flat[s] = new
-        changed += new != old
-    return listed, changed
+    for g in range(0, words, 4):
+        x0, x1 = lanes[g] ^ pattern, lanes[g + 1] ^ pattern
+        x2, x3 = lanes[g + 2] ^ pattern, lanes[g + 3] ^ pattern
+        # Some byte is zero (an exact test: it never misses one, and never flags a word
+        # without one).
+        if (((x0 - low) & ~x0) | ((x1 - low) & ~x1) | ((x2 - low) & ~x2)
+                | ((x3 - low) & ~x3)) & high:
+            for s in range(8 * g, 8 * g + 32):
+                if stamps[s] == stamp:
+                    old = flat[s]
+                    new = min(old + l_hit, l_max)
+                    flat[s] = new
+                    hits += 1
+                    changed += new != old
+    for s in range(words * 8, n):
+        if stamps[s] == stamp:
+            old = flat[s]
+            new = min(old + l_hit, l_max)
+            flat[s] = new
+            hits += 1
+            changed += new != old
+    return hits, changed
 
 
 @njit(cache=True, error_model='numpy')
@@ -145,14 +180,16 @@ def _max_3x3(src, w, h, dst, row):
 @njit(cache=True, error_model='numpy')
 def _build_footprints(width, height, lookup, offsets, widths, heights, coarse, coarse_offsets,
                       row):
-    """Given level 0 of ``lookup`` (the returns, no return -> 0), fill level k >= 1: the 3 x 3
-    dilation of the max-of-2^k-tiles image, which ``coarse`` holds (at ``coarse_offsets``)."""
+    """Given level 0 of ``lookup`` (the returns, no return -> 0) and the max-of-2x2-tiles image
+    in ``coarse`` (``_stamp_hits`` makes it), fill level k >= 1: the 3 x 3 dilation of the
+    max-of-2^k-tiles image, which ``coarse`` holds (at ``coarse_offsets``)."""
     src = lookup[:height * width]
     sw, sh = width, height
     for k in range(1, offsets.size):
         w, h = widths[k], heights[k]
         tiles = coarse[coarse_offsets[k]:coarse_offsets[k] + w * h]
-        _max_down(src, sw, sh, tiles)
+        if k > 1:
+            _max_down(src, sw, sh, tiles)
         _max_3x3(tiles, w, h, lookup[offsets[k]:offsets[k] + w * h], row)
         src, sw, sh = tiles, w, h
 
@@ -201,6 +238,29 @@ def _level_at(z, levels):
     return k
 
 
+@njit(cache=True, error_model='numpy')
+def _return_box(lookup, levels, width, height):
+    """(u_lo, u_hi, v_lo, v_hi): the box, in the miss pass's image coordinates (pixel + 0.5),
+    of the top-level tiles whose window holds a return, widened by 0.01 px against float32
+    rounding of the projected centres; empty (u_lo >= u_hi) when no tile has one."""
+    top = levels.shape[0] - 1
+    o, w, scale = int(levels[top, 0]), int(levels[top, 1]), levels[top, 2]
+    h = (lookup.size - o) // w
+    t_lo, t_hi, r_lo, r_hi = w, -1, h, -1
+    for r in range(h):
+        for t in range(w):
+            if lookup[o + r * w + t] > 0.0:
+                t_lo = min(t_lo, t)
+                t_hi = max(t_hi, t)
+                r_lo = min(r_lo, r)
+                r_hi = max(r_hi, r)
+    if t_hi < 0:
+        return 0.0, 0.0, 0.0, 0.0
+    tile = 1.0 / scale
+    return (t_lo * tile - 0.01, min((t_hi + 1) * tile + 0.01, float(width)),
+            r_lo * tile - 0.01, min((r_hi + 1) * tile + 0.01, float(height)))
+
+
 @njit(cache=True, error_model='numpy', fastmath=_MISS_MATH)
 def _apply_misses(log_odds, lookup, levels, iota, width, height, fx, fy, cx, cy, A, origin,
                   res, limit, margin, foot, stamps, stamp, l_miss, l_min):
@@ -228,6 +288,15 @@ def _apply_misses(log_odds, lookup, levels, iota, width, height, fx, fy, cx, cy,
     wmax, hmax = _F32(width - 1), _F32(height - 1)
     zero, one = _F32(0.0), _F32(1.0)
     top = levels.shape[0] - 1
+    # Only voxels whose (clamped) centre falls in a tile of the top level with a return near it
+    # can be missed (a voxel's window at any level lies inside its window at the top level,
+    # and "no return" reads 0, below any centre's depth + margin when margin >= 0): the
+    # bounding box of those tiles narrows the rows further (in pixel units + 0.5).
+    u_lo, u_hi, v_lo, v_hi = -1.0, float(width), -1.0, float(height)
+    if margin >= 0.0:
+        u_lo, u_hi, v_lo, v_hi = _return_box(lookup, levels, width, height)
+        if u_lo >= u_hi:
+            return 0, 0
     misses = 0
     changed = 0
     for iz in range(nz):
@@ -251,6 +320,16 @@ def _apply_misses(log_odds, lookup, levels, iota, width, height, fx, fy, cx, cy,
             lo, hi = _clip(ev - fy * py - (cv - height) * pz, -fy * sy - (cv - height) * sz,
                            lo, hi)
             lo, hi = _clip_ball(px, py, pz, sx, sy, sz, limit, lo, hi)
+            # Within the return box: fx x + (cu - u_lo) z >= 0 and fx x + (cu - u_hi) z < 0
+            # (a box side at the image border constrains nothing: centres are clamped to it).
+            if u_lo > 0.0:
+                lo, hi = _clip(fx * px + (cu - u_lo) * pz, fx * sx + (cu - u_lo) * sz, lo, hi)
+            if u_hi < width:
+                lo, hi = _clip((u_hi - cu) * pz - fx * px, (u_hi - cu) * sz - fx * sx, lo, hi)
+            if v_lo > 0.0:
+                lo, hi = _clip(fy * py + (cv - v_lo) * pz, fy * sy + (cv - v_lo) * sz, lo, hi)
+            if v_hi < height:
+                lo, hi = _clip((v_hi - cv) * pz - fy * py, (v_hi - cv) * sz - fy * sy, lo, hi)
             lo = max(lo, 0)
             hi = max(min(hi, nx), lo)
             if lo == hi:
@@ -287,7 +366,7 @@ def _apply_misses(log_odds, lookup, levels, iota, width, height, fx, fy, cx, cy,
             row = nx * (iy + ny * iz)
             held = stamps[row + lo:row + hi]
             for i in range(hi - lo):
-                if lookup[index[i]] > need[i] and held[i] != stamp:
+                if (lookup[index[i]] > need[i]) & (held[i] != stamp):  # one branch, not two
                     old = cells[i]
                     new = max(old + l_miss, l_min)
                     cells[i] = new
@@ -297,18 +376,18 @@ def _apply_misses(log_odds, lookup, levels, iota, width, height, fx, fy, cx, cy,
 
 
 @njit(cache=True, error_model='numpy')
-def fuse_frame(depth, a_cols, a_sq, b_rows, G, nx, ny, nz, hit_limit, stamps, stamp, hit_list,
-                lookup, offsets, widths, heights, coarse, coarse_offsets, row, levels, iota, fx,
-                fy, cx, cy, A, origin, res, limit, margin, foot, log_odds, l_hit, l_max,
-                l_miss, l_min):
+def fuse_frame(depth, a_cols, a_sq, b_rows, G, nx, ny, nz, hit_limit, stamps, stamp, lookup,
+               offsets, widths, heights, coarse, coarse_offsets, row, levels, iota, fx, fy, cx,
+               cy, A, origin, res, limit, margin, foot, log_odds, l_hit, l_max, l_miss, l_min):
     """One frame, start to end (one call from Python); return (returns, hits, misses, changed,
     negative depths). With negative depths or no returns the grid is left untouched."""
     height, width = depth.shape
-    valid, listed, negative = _stamp_hits(depth, a_cols, a_sq, b_rows, G, nx, ny, nz,
-                                          hit_limit, stamps, stamp, hit_list, lookup)
+    tiles = coarse[coarse_offsets[1]:coarse_offsets[1] + widths[1] * heights[1]]
+    valid, negative = _stamp_hits(depth, a_cols, a_sq, b_rows, G, nx, ny, nz, hit_limit, stamps,
+                                  stamp, lookup, tiles)
     if negative or valid == 0:
         return valid, 0, 0, 0, negative
-    hits, changed_h = _apply_hits(log_odds, hit_list, listed, l_hit, l_max)
+    hits, changed_h = _apply_hits(log_odds, stamps, stamp, l_hit, l_max)
     _build_footprints(width, height, lookup, offsets, widths, heights, coarse, coarse_offsets,
                       row)
     misses, changed_m = _apply_misses(log_odds, lookup, levels, iota, width, height, fx, fy, cx,

@@ -182,3 +182,71 @@ def test_agreement_with_octomap_on_a_box_scene():
     assert np.mean(ours[known] == ref[known]) >= 0.97
     assert both / np.count_nonzero(ref == 1) >= 0.95
     assert both / np.count_nonzero(ours == 1) >= 0.95
+
+
+def reference_misses(integrator, grid, intrinsics, T):
+    """The miss rule voxel by voxel in float64 numpy, from the pyramid the integrator left in
+    its scratch: seen (in front, within range, footprint square overlapping the image) and the
+    deepest return of the footprint window behind the centre. No row clipping, no culling."""
+    nx, ny, nz = grid.size
+    iz, iy, ix = np.meshgrid(np.arange(nz), np.arange(ny), np.arange(nx), indexing='ij')
+    centres = grid.origin + (np.stack([ix, iy, iz], -1).reshape(-1, 3) + 0.5) * grid.resolution
+    cam = (centres - T[:3, 3]) @ T[:3, :3]
+    x, y, z = cam[:, 0], cam[:, 1], cam[:, 2]
+    fx, fy = intrinsics.fx, intrinsics.fy
+    cu, cv = intrinsics.cx + 0.5, intrinsics.cy + 0.5
+    eu = fx * integrator.footprint * grid.resolution
+    ev = fy * integrator.footprint * grid.resolution
+    w, h = intrinsics.width, intrinsics.height
+    seen = ((z > 1e-6) & (fx * x + cu * z + eu >= 0) & (eu - fx * x - (cu - w) * z >= 0)
+            & (fy * y + cv * z + ev >= 0) & (ev - fy * y - (cv - h) * z >= 0))
+    if integrator.max_range > 0:
+        seen &= (cam ** 2).sum(axis=1) <= integrator.max_range ** 2
+    zs = np.where(seen, z, 1.0)
+    uf = np.clip(fx * x / zs + cu, 0, w - 1)
+    vf = np.clip(fy * y / zs + cv, 0, h - 1)
+    levels = integrator._levels.astype(np.float64)
+    k = np.zeros(z.size, dtype=int)
+    for i in range(1, len(levels)):
+        k[zs <= levels[i, 3]] = i
+    o, lw, scale = levels[k, 0], levels[k, 1], levels[k, 2]
+    index = (o + np.floor(vf * scale) * lw + np.floor(uf * scale)).astype(np.int64)
+    return seen & (integrator._lookup[index] > z + integrator.miss_margin)
+
+
+@pytest.mark.parametrize('blank, margin', [('none', 0.0), ('top', 0.0), ('sides', 0.0),
+                                           ('top', 0.02), ('sides', -0.02)])
+def test_misses_match_the_rule_voxel_by_voxel(blank, margin):
+    # Frames with large no-return regions exercise the return-box culling of the miss pass:
+    # culled voxels must be exactly those that the rule leaves alone.
+    T = ring_poses()[2]
+    depth = render_boxes(SMALL_CAMERA, T)
+    if blank == 'top':
+        depth[:70] = np.nan
+    elif blank == 'sides':
+        depth[:, :50] = 0.0
+        depth[:, 120:] = np.inf
+        depth[:20] = 0.0
+    grid = box_grid()
+    integrator = DepthIntegrator(max_range=0.9, miss_margin=margin)
+    stats = integrator.integrate(grid, depth, SMALL_CAMERA, T)
+    expected = reference_misses(integrator, grid, SMALL_CAMERA, T) & (grid.flat != HIT)
+    missed = grid.flat == MISS
+    assert missed.sum() == stats.misses > 100
+    # Equal up to centres within float32 rounding of a pixel or tile edge.
+    assert np.count_nonzero(missed ^ expected) <= max(2, missed.sum() // 1000)
+
+
+def test_hits_are_applied_once_across_stamp_wraparound():
+    # 300 frames: the one-byte stamps wrap past 255 and are cleared; every frame still applies
+    # exactly one hit to voxel 8 and one miss to voxel 9 until they clamp.
+    grid = column()
+    integrator = DepthIntegrator()
+    sm = grid.sensor_model
+    changed = 0
+    for _ in range(300):
+        stats = integrator.integrate(grid, flat_depth(0.65), COLUMN_CAMERA, down())
+        assert (stats.hits, stats.misses) == (1, 1)
+        changed += stats.changed
+    assert grid.flat[8] == np.float32(sm.l_max) and grid.flat[9] == np.float32(sm.l_min)
+    assert changed == 5 + 5 and grid.revision == 5
