@@ -169,3 +169,14 @@ def test_stride_check_compares_with_the_full_density_optimum():
             assert c.ratio == pytest.approx(1.0, abs=1e-6)
     table = stride_table(checks)
     assert '| G_VE | 16 | 1 |' in table
+
+
+def test_quick_mode_runs_the_two_scene_slice(tmp_path):
+    """`nbv experiment --quick`, as the issue asks CI to run it: 2 scenes x 3 trials."""
+    proc = run_nbv(['--quick', '--out', str(tmp_path)], dict(os.environ))
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    rows = ex.read_steps(tmp_path / 'steps.csv')
+    assert len(rows) == 2 * 3 * 5 * 6
+    assert {r['scene'] for r in rows} == {1, 8}
+    summary = (tmp_path / 'summary.md').read_text()
+    assert '## Scene 1 (IoU ' in summary and '## Scene 8 (IoU ' in summary
