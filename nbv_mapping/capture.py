@@ -96,17 +96,22 @@ class CaptureRequest:
 
 
 MAP_SUFFIXES = ('.npz', '.ply', '.bt')
+# File systems take names of up to 255 bytes; a saved map's temporary name adds a few.
+MAX_NAME_BYTES = 200
 
 
 def map_path(directory: str | Path, name: str) -> Path:
     """Where ``/nbv/save_map`` writes map ``name``: a plain file name inside ``directory``.
 
     ``name`` may end in .npz (the default, added when there is no suffix), .ply (occupied
-    voxels) or .bt (OctoMap). Raises ValueError for an empty name, a path separator, '..',
+    voxels) or .bt (OctoMap). Raises ValueError for an empty name, one longer than
+    MAX_NAME_BYTES (UTF-8), a path separator, '..',
     a leading dot, another suffix, or a path that would resolve outside ``directory``.
     """
     if not name or not name.strip():
         raise ValueError('the map name is empty')
+    if len(name.encode('utf-8', 'surrogatepass')) > MAX_NAME_BYTES:
+        raise ValueError(f'map name {name[:32]!r}... is longer than {MAX_NAME_BYTES} bytes')
     if '/' in name or '\\' in name or '\0' in name:
         raise ValueError(f'map name {name!r} contains a path separator; give a file name')
     if '..' in name:

@@ -7,6 +7,7 @@ log rejections by that reason.
 """
 from __future__ import annotations
 
+import array
 import math
 
 import numpy as np
@@ -294,7 +295,12 @@ def grid_to_voxelmap(grid: VoxelGrid, frame_id: str, stamp: Time, revision: int 
     msg.resolution = float(grid.resolution)
     msg.origin.x, msg.origin.y, msg.origin.z = (float(v) for v in grid.origin)
     msg.size_x, msg.size_y, msg.size_z = (int(n) for n in grid.size)
-    msg.log_odds = grid.flat  # float32 already: assigned without a per-element check
+    # The message's float32[] setter copies a numpy array element by element (about 0.2 s
+    # for the default cell's 500,000 voxels); an array.array('f') filled by one memcpy is
+    # taken as it is.
+    values = array.array('f')
+    values.frombytes(np.ascontiguousarray(grid.flat, dtype='=f4').tobytes())
+    msg.log_odds = values
     msg.clamp_min = float(np.float32(sm.l_min))
     msg.clamp_max = float(np.float32(sm.l_max))
     msg.frames_fused = int(grid.frames_fused)
@@ -311,7 +317,7 @@ def voxelmap_to_grid(msg: VoxelMap, copy: bool = True) -> VoxelGrid:
     The resolution and the sensor model travel as float32; they come back as the shortest
     decimal of that float32 (a configured 0.01 or 0.7 returns exactly). ``copy=False`` shares
     the message's buffer (read-only use). Raises ConversionError (reason 'voxelmap') for a
-    size mismatch or invalid geometry.
+    size mismatch, non-finite log-odds or invalid geometry.
     """
     size = (int(msg.size_x), int(msg.size_y), int(msg.size_z))
     n = size[0] * size[1] * size[2]
@@ -320,6 +326,10 @@ def voxelmap_to_grid(msg: VoxelMap, copy: bool = True) -> VoxelGrid:
     if values.size != n or n == 0:
         raise ConversionError('voxelmap', f'VoxelMap holds {values.size} values, size {size} '
                               f'needs {n}')
+    if not np.all(np.isfinite(values)):
+        # NaN or Inf log-odds would turn every entropy and gain computed on the map into NaN.
+        bad = int(np.count_nonzero(~np.isfinite(values)))
+        raise ConversionError('voxelmap', f'VoxelMap holds {bad} non-finite log-odds values')
     try:
         model = SensorModel(p_hit=_probability(msg.hit), p_miss=_probability(msg.miss),
                             p_clamp_min=_probability(msg.clamp_min),

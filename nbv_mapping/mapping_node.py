@@ -8,7 +8,8 @@ Per arm it subscribes to the depth image and camera_info (sensor-data QoS) and c
 - ``capture`` (default): ``/nbv/capture`` fuses, for each requested arm, the first frame stamped
   after the request whose pose had settled (within the cell's arrival tolerance for its settle
   time); the response comes once every arm's frame is fused and the map persisted, with the
-  new revision, or on timeout with ``success`` false naming the arm and why;
+  new revision, or on timeout with ``success`` false naming the arm and why (a timeout that
+  is negative, not finite or above ``max_capture_timeout`` is refused at once);
 - ``continuous``: every valid frame, at most ``max_fuse_rate`` per arm.
 
 After each change it persists the map (atomically: a crash keeps everything acknowledged) and
@@ -17,7 +18,8 @@ publishes ``/nbv/map`` (latched); ``/nbv/map_markers`` (occupied voxels, a CUBE_
 inside ``map_dir`` only; ``/nbv/reset_map`` forgets everything (the revision still increases).
 
 A frame that cannot be used is counted under its reason and logged (throttled per arm and
-reason); the map is then left as it was.
+reason); the map is then left as it was. So is a camera pose stamped more than
+``pose_future_tolerance`` ahead of the clock (reason ``pose_stamp``).
 """
 from __future__ import annotations
 
@@ -61,6 +63,11 @@ NODE_SPECS = (
               'it is rejected as "no pose" [s]', min=0.0, max=10.0),
     ParamSpec('capture_timeout', 5.0, 'Default wait of a capture whose request gives 0 [s]',
               min=0.1, max=3600.0),
+    ParamSpec('max_capture_timeout', 3600.0, 'Longest wait a capture request may ask for; a '
+              'longer, negative or non-finite one is refused [s]', min=0.1, max=86400.0),
+    ParamSpec('pose_future_tolerance', 1.0, 'A camera pose stamped more than this ahead of the '
+              "node's clock is refused as 'pose_stamp' (it would push every later pose out of "
+              'the history) [s]', min=0.0, max=3600.0),
     ParamSpec('cell_margin', 1.0, 'A camera pose farther than this outside the workspace box '
               'is refused [m]', min=0.0, max=100.0),
     ParamSpec('map_dir', '~/.ros/nbv_maps', 'Folder of saved maps and of the persisted map'),
@@ -97,6 +104,7 @@ class MappingNode(Node):
         self._hi = np.asarray(self.cell.workspace_max) + p['cell_margin']
         self._tolerance_ns = int(round(p['pose_tolerance'] * 1e9))
         self._settle_ns = int(round(self.cell.settle_time * 1e9))
+        self._future_ns = int(round(p['pose_future_tolerance'] * 1e9))
         self._arms = {arm: _ArmState(max(2.0, self.cell.settle_time + 1.0))
                       for arm in self.cell.arm_names}
         self._captures: list[tuple[CaptureRequest, Future]] = []
@@ -175,6 +183,14 @@ class MappingNode(Node):
     def _on_pose(self, arm: str, msg: PoseStamped) -> None:
         state = self._arms[arm]
         stamp = _stamp_ns(msg.header.stamp)
+        now = self.get_clock().now().nanoseconds
+        ahead = stamp - now
+        if now > 0 and ahead > self._future_ns:   # (a simulated clock not yet heard is 0)
+            # The history is kept relative to its newest stamp: one pose from the far future
+            # would evict every real pose after it and no frame would pair again.
+            self._reject(arm, 'pose_stamp', f'camera pose stamped {ahead * 1e-9:.3g} s ahead of '
+                         'the clock', count=True)
+            return
         try:
             T = convert.pose_stamped_to_matrix(msg, self.cell.world_frame)
         except convert.ConversionError as err:
@@ -304,8 +320,15 @@ class MappingNode(Node):
         unknown = [a for a in arms if a not in self._arms]
         if unknown:
             response.success = False
-            response.message = (f"unknown arm '{unknown[0]}'; the cell has: "
+            response.message = (f"unknown arm '{unknown[0][:64]}'; the cell has: "
                                 f"{', '.join(self.cell.arm_names)}")
+            response.map_revision = self.grid.revision
+            return response
+        longest = self.params['max_capture_timeout']
+        if not (0.0 <= request.timeout <= longest):   # also NaN
+            response.success = False
+            response.message = (f'timeout {request.timeout!r} s refused: give 0 (the node '
+                                f'default) or up to max_capture_timeout = {longest:g} s')
             response.map_revision = self.grid.revision
             return response
         if self.params['fuse_mode'] != 'capture':

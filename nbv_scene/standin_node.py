@@ -135,7 +135,12 @@ class _ServedArm:
             raw=True)
 
     def _on_target(self, data: bytes) -> None:
-        _, frame_id, T = self.msgs.parse_pose_stamped(data)
+        try:
+            _, frame_id, T = self.msgs.parse_pose_stamped(data)
+        except ValueError as err:   # a zero or non-finite quaternion or position
+            self.node.get_logger().error(f'{self.name}: target refused, staying where it is: '
+                                         f'{err}')
+            return
         world = self.node.cell.world_frame
         position = ', '.join(f'{v:.4f}' for v in T[:3, 3])
         if frame_id and frame_id != world:
