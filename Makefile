@@ -22,5 +22,10 @@ bench: setup
 	$(VENV)/bin/nbv bench mapping
 	$(VENV)/bin/nbv bench plan
 
+# The long forms of the load tests (10 minutes of continuous fusion, a minute of full-size
+# maps) and the fault tests once more; make test runs the short forms.
+soak: setup
+	NBV_SOAK=1 $(PY) -m pytest -q -s test/test_load.py test/test_faults.py
+
 clean:
 	rm -rf build .cache out

@@ -77,7 +77,7 @@ class Dispatcher:
         trackers = {arm: ArrivalTracker(np.asarray(T), self._cell.position_tolerance,
                                         self._cell.angle_tolerance, self._cell.settle_time)
                     for arm, T in targets.items()}
-        published: set[str] = set()
+        published: dict[str, int] = {}   # arm -> target readers when last sent
         start = self._now()
         state = {'timer': None}
 
@@ -94,13 +94,18 @@ class Dispatcher:
                 return
             now = self._now()
             for arm, T in targets.items():
-                if arm not in published and self._targets[arm].get_subscription_count() > 0:
+                readers = self._targets[arm].get_subscription_count()
+                # A target is sent again when a new reader appears: an arm driver that
+                # restarted lost the target it had (keep-last 1, volatile).
+                if readers > published.get(arm, 0):
                     msg = PoseStamped()
                     msg.header.frame_id = self._cell.world_frame
                     msg.header.stamp = self._node.get_clock().now().to_msg()
                     msg.pose = matrix_to_pose_msg(T)
                     self._targets[arm].publish(msg)
-                    published.add(arm)
+                    published[arm] = readers
+                elif arm in published and readers < published[arm]:
+                    published[arm] = readers    # one left: the next newcomer is sent it
             all_arrived = True
             for arm, tracker in trackers.items():
                 with self._lock:

@@ -46,6 +46,9 @@ NODE_SPECS = (
     ParamSpec('capture_timeout', 10.0, 'Wait for a capture [s]', min=0.1, max=3600.0),
     ParamSpec('map_timeout', 10.0, 'Wait for the map revision a capture reported [s]',
               min=0.1, max=3600.0),
+    ParamSpec('revisit', False, 'Let an arm return to a pose it has visited in this goal; '
+              'false: every view of an arm is a new pose (the paper\'s sequence of poses to '
+              'visit), sent to the planner as exclusions'),
     ParamSpec('reset_map', True, 'Start every goal from an empty map (/nbv/reset_map), as '
               'each trial of the paper does; false continues the map there is'),
     ParamSpec('save_map', True, 'Save the map through /nbv/save_map when a goal ends'),
@@ -80,6 +83,7 @@ class ExecutiveNode(Node):
         self._group = ReentrantCallbackGroup()
         self._latest = _Latest()
         self._busy = threading.Lock()
+        self._visited: dict[str, set[int]] = {}   # arm -> poses visited in the current goal
         self.dispatcher = Dispatcher(self, self.cell, self._group)
         self._plan = self.create_client(PlanViews, '/nbv/plan', callback_group=self._group)
         self._capture = self.create_client(Capture, '/nbv/capture', callback_group=self._group)
@@ -173,7 +177,11 @@ class ExecutiveNode(Node):
             for view in range(1, views + 1):
                 if goal_handle.is_cancel_requested:
                     break
+                if view == 1:
+                    self._visited = {arm: set() for arm in self.cell.arm_names}
                 arms, indices = await self._take_view(view, criterion, strategy, goal.seed)
+                for arm, index in zip(arms, indices):
+                    self._visited.setdefault(arm, set()).add(int(index))
                 h, c = self._metrics()
                 result.entropy.append(h)
                 result.coverage.append(c)
@@ -264,9 +272,30 @@ class ExecutiveNode(Node):
     async def _plan_view(self, criterion: str, strategy: str, seed: int):
         request = PlanViews.Request(criterion=criterion, strategy=strategy, arms=[],
                                     seed=seed & 0xFFFFFFFF)
-        response = await self._call(self._plan, request, self.params['plan_timeout'], 'plan')
-        if not response.success:
-            raise StepFailed(f'plan: {response.message}')
+        if not self.params['revisit']:
+            pairs = [(arm, p) for arm, poses in sorted(self._visited.items())
+                     for p in sorted(poses)]
+            request.exclude_arms = [a for a, _ in pairs]
+            request.exclude_poses = [p for _, p in pairs]
+        with self._latest.lock:
+            needed = self._latest.map_msg.revision if self._latest.map_msg else 0
+        deadline = time.monotonic() + self.params['plan_timeout']
+        while True:
+            left = max(0.1, deadline - time.monotonic())
+            response = await self._call(self._plan, request, left, 'plan')
+            # The closed loop plans on the map holding every view so far: a plan on an older
+            # revision, or "no map yet" from a planner whose map is still on its way, is asked
+            # again until the plan timeout; any other refusal ends the goal.
+            if response.success and response.map_revision >= needed:
+                break
+            waiting = (response.success or response.message.startswith('no map')
+                       or 'stale' in response.message)
+            if not waiting or time.monotonic() >= deadline:
+                why = (response.message if not response.success else
+                       f'the planner still has map revision {response.map_revision}, not '
+                       f'{needed}')
+                raise StepFailed(f'plan: {why}')
+            await self._pause(0.1)
         targets = {arm: convert.pose_msg_to_matrix(p.pose)
                    for arm, p in zip(response.arms, response.poses)}
         return targets, [int(i) for i in response.pose_indices], list(response.arms)
@@ -313,8 +342,53 @@ class ExecutiveNode(Node):
 
     # ---- waiting without blocking the executor --------------------------------------------
     async def _call(self, client, request, timeout: float, step: str):
+        """Call a service; ask again (with a fresh ``timeout`` [s]) if a new server appears.
+
+        A server killed with our request in hand never answers, and DDS keeps it listed for
+        its participant's lease (Fast DDS: 20 s). A respawned server shows up as a new request
+        reader: the request goes to it. Every request we send is idempotent (plan, capture the
+        next frames, reset, save), so a second copy at a live server does no harm.
+        """
         await self._until(client.service_is_ready, timeout, f'{step}: service {client.srv_name}')
-        return await self._await(client.call_async(request), timeout, step)
+        servers = self._servers(client)
+        while True:
+            future = client.call_async(request)
+            new: set = set()
+
+            def settled() -> bool:
+                if future.done():
+                    return True
+                new.update(self._servers(client) - servers)
+                return bool(new)
+
+            try:
+                await self._until(settled, timeout, step)
+            except StepFailed:
+                client.remove_pending_request(future)
+                raise StepFailed(f'{step}: no answer within {timeout:g} s') from None
+            if future.done():
+                return future.result()
+            client.remove_pending_request(future)
+            servers |= new
+            self.get_logger().warning(f'{step}: a new {client.srv_name} server appeared (a '
+                                      'restart?); asking it')
+
+    def _servers(self, client) -> set:
+        """GIDs of the request readers of ``client``'s service: one per server."""
+        infos = self.get_subscriptions_info_by_topic(f'rq{client.srv_name}Request',
+                                                     no_mangle=True)
+        return {bytes(i.endpoint_gid) for i in infos}
+
+    async def _pause(self, seconds: float) -> None:
+        """Yield to the executor for ``seconds`` without blocking it."""
+        gate = Future()
+        timer = self.create_timer(seconds, lambda: gate.done() or gate.set_result(None),
+                                  callback_group=self._group)
+        try:
+            await gate
+        finally:
+            timer.cancel()
+            self.destroy_timer(timer)
 
     async def _until(self, condition, timeout: float, step: str) -> None:
         """Await ``condition()`` becoming true, polled every 50 ms, for at most ``timeout`` [s]."""

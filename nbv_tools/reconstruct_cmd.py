@@ -104,6 +104,7 @@ def run(args) -> int:
         goal = Reconstruct.Goal(views=args.views, criterion=args.criterion,
                                 strategy=args.strategy, seed=args.seed)
         started = time.monotonic()
+        servers = _feedback_publishers(node)
         send = client.send_goal_async(goal, feedback_callback=on_feedback)
         if not _wait(send, args.timeout):
             print('nbv reconstruct: the goal was not answered')
@@ -115,7 +116,13 @@ def run(args) -> int:
                   'running)')
             return 1
         result_future = handle.get_result_async()
-        if not _wait(result_future, args.timeout):
+        outcome = _wait_result(result_future, node, client, servers, args.timeout)
+        if outcome == 'vanished':
+            print('nbv reconstruct: the action server on /nbv/reconstruct vanished while the '
+                  'goal ran (the executive died?); the goal is lost, the map keeps every view '
+                  f'acknowledged so far ({len(rows)} views reported)')
+            return 1
+        if outcome == 'timeout':
             handle.cancel_goal_async()
             print(f'nbv reconstruct: no result after {args.timeout:g} s; canceled')
             return 1
@@ -137,6 +144,45 @@ def run(args) -> int:
         node.destroy_node()
         rclpy.try_shutdown()
     return status
+
+
+# A server counts as vanished once it has been unreachable this long [s]: discovery may drop
+# a live server for a moment, a dead one stays gone.
+VANISHED_AFTER = 1.0
+FEEDBACK_TOPIC = '/nbv/reconstruct/_action/feedback'
+
+
+def _feedback_publishers(node) -> set:
+    """GIDs of the action servers' feedback publishers now in the graph (one per server)."""
+    infos = node.get_publishers_info_by_topic(FEEDBACK_TOPIC)
+    return {bytes(i.endpoint_gid) for i in infos}
+
+
+def _wait_result(future, node, client, servers: set, timeout: float) -> str:
+    """Wait for the result: 'done', 'timeout' after ``timeout`` [s], or 'vanished'.
+
+    ``servers`` holds the feedback publishers present when the goal was accepted: the server
+    that holds the goal is among them. A killed executive never answers; DDS drops its
+    endpoints once the dead participant's lease runs out (Fast DDS: 20 s by default). A
+    respawned executive brings new endpoints but does not know the goal, so the test is that
+    every server of the acceptance moment is gone, not that some server is there.
+    """
+    deadline = time.monotonic() + timeout
+    gone_since = None
+    while not future.done():
+        now = time.monotonic()
+        if now >= deadline:
+            return 'timeout'
+        present = _feedback_publishers(node)
+        alive = (servers & present) if servers else client.server_is_ready()
+        if alive:
+            gone_since = None
+        elif gone_since is None:
+            gone_since = now
+        elif now - gone_since >= VANISHED_AFTER:
+            return 'done' if future.done() else 'vanished'
+        time.sleep(0.1)
+    return 'done'
 
 
 def _wait(future, timeout: float) -> bool:

@@ -133,6 +133,10 @@ def test_six_views_follow_the_plans_and_reduce_entropy(graph, ros_client):
             assert list(fb.arms) == arms
             planned = cands[arm][fb.pose_indices[arm_i]]
             np.testing.assert_allclose(targets[arm][k], planned, atol=1e-6)
+    # revisit is off by default: every view of an arm is a new pose.
+    for arm_i, arm in enumerate(arms):
+        visited = [fb.pose_indices[arm_i] for fb in run.feedback]
+        assert len(set(visited)) == 6, f'{arm} revisited a pose: {visited}'
     # Without pose error every view adds information: entropy strictly falls.
     h = np.array(result.entropy)
     assert np.all(np.diff(h) < 0), h
