@@ -50,19 +50,11 @@ class ParamSpec:
     def kind(self) -> str:
         """One of bool, int, float, str, float[], int[], str[], bool[]."""
         d = self.default
-        if isinstance(d, bool):
-            return 'bool'
-        if isinstance(d, int):
-            return 'int'
-        if isinstance(d, float):
-            return 'float'
-        if isinstance(d, str):
-            return 'str'
         if isinstance(d, (list, tuple)):
             if not d:
                 raise TypeError(f'{self.name}: an empty default list needs a typed spec')
             return _element_kind(d[0]) + '[]'
-        raise TypeError(f'{self.name}: unsupported default {d!r}')
+        return _element_kind(d)
 
     def allowed(self) -> str:
         """Words saying what values this parameter takes."""

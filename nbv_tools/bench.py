@@ -1,7 +1,7 @@
 """`nbv bench mapping|plan`: the speed and agreement figures, each against its reference."""
 from __future__ import annotations
 
-import importlib
+from nbv_tools.cli import register_modules
 
 BENCH_MODULES = ('nbv_tools.bench_mapping', 'nbv_tools.bench_plan')
 
@@ -11,11 +11,4 @@ def register(subparsers) -> None:
                               description='Benchmarks that print a table (or --json) of our '
                               'figures beside the reference measured in the same run.')
     sub = p.add_subparsers(dest='bench', metavar='BENCH', required=True)
-    for name in BENCH_MODULES:
-        try:
-            module = importlib.import_module(name)
-        except ModuleNotFoundError as err:
-            if err.name != name:
-                raise
-            continue
-        module.register(sub)
+    register_modules(sub, BENCH_MODULES)

@@ -28,15 +28,14 @@ def build_parser() -> argparse.ArgumentParser:
         'cell: run the node graph, replay bags, make scene bags, reconstruct, benchmark and '
         'reproduce the paper\'s experiments.')
     sub = parser.add_subparsers(dest='command', metavar='COMMAND', required=True)
-    for name in SUBCOMMAND_MODULES:
-        try:
-            module = importlib.import_module(name)
-        except ModuleNotFoundError as err:
-            if err.name != name:
-                raise
-            continue  # a subcommand this checkout does not have
-        module.register(sub)
+    register_modules(sub, SUBCOMMAND_MODULES)
     return parser
+
+
+def register_modules(subparsers, names) -> None:
+    """Let each module of ``names`` add its subcommand (``register(subparsers)``)."""
+    for name in names:
+        importlib.import_module(name).register(subparsers)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
