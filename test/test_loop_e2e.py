@@ -16,11 +16,12 @@ from nbv_common.cell import default_config_path
 
 pytestmark = pytest.mark.timeout(240)
 
-# Coverage after 6 views on bags/scene1 with joint OA planning: measured 0.8x-0.9x over seeds
-# (see the closing note of the closed-loop issue); scene 1 hides parts of the table behind a
-# wall of tall boxes, and the inside of objects is never observable, so the bound asks for
-# clearly more than two views give (about 0.6) without expecting the whole reference.
-MIN_COVERAGE_AFTER_6 = 0.75
+# Coverage after 6 views on bags/scene1 with joint OA planning and no revisits: measured 0.9955
+# for this test's seed (0.863 after the first view) and 0.9954 for the demo's. The bound leaves
+# room for timing (which recorded frame of a pose gets fused varies with the stand-in's cycle)
+# but asks for clearly more than the first two views give (about 0.89): the views after them
+# must look behind scene 1's wall of tall boxes, which only new poses can do.
+MIN_COVERAGE_AFTER_6 = 0.95
 
 
 def _graph_config(tmp_path, travel_time=0.3, move_timeout=20.0, **executive):
@@ -141,6 +142,7 @@ def test_six_views_follow_the_plans_and_reduce_entropy(graph, ros_client):
     h = np.array(result.entropy)
     assert np.all(np.diff(h) < 0), h
     c = np.array(result.coverage)
+    print(f'coverage per view: {np.round(c, 4).tolist()}')
     assert np.all(c >= 0) and c[-1] >= MIN_COVERAGE_AFTER_6, c
     assert result.map_path.endswith('.npz') or result.map_path
 
