@@ -16,9 +16,12 @@ from __future__ import annotations
 
 import json
 import os
+from pathlib import Path
 import random
+import shutil
 import statistics
 import subprocess
+import tempfile
 import time
 
 import numpy as np
@@ -228,8 +231,13 @@ def service_timing(cell, grid, repeats: int) -> dict:
     from nbv_mapping import convert
     from nbv_tools.launcher import find_executable
 
+    # The default cell takes candidates from the stand-in's topics; here the planner makes the
+    # same sets from the config (cell_candidates, as the offline part above). The override
+    # goes under the node's own name: a section of the node's name outranks `-p` there.
+    own = Path(tempfile.mkdtemp(prefix='nbv-bench-')) / 'planner.yaml'
+    own.write_text('planner_node:\n  ros__parameters:\n    candidate_source: config\n')
     argv = [find_executable('planner_node'), '--ros-args', '--params-file',
-            str(default_config_path())]
+            str(default_config_path()), '--params-file', str(own)]
     proc = subprocess.Popen(argv, env=env, stdout=subprocess.DEVNULL,
                             stderr=subprocess.DEVNULL, stdin=subprocess.DEVNULL,
                             start_new_session=True)
@@ -287,6 +295,7 @@ def service_timing(cell, grid, repeats: int) -> dict:
         except subprocess.TimeoutExpired:
             proc.kill()
             proc.wait(timeout=5)
+        shutil.rmtree(own.parent, ignore_errors=True)
 
 
 # ---- output -----------------------------------------------------------------------------
