@@ -18,6 +18,13 @@ TARGET_QOS = QoSProfile(depth=1, history=HistoryPolicy.KEEP_LAST,
                         reliability=ReliabilityPolicy.RELIABLE,
                         durability=DurabilityPolicy.VOLATILE)
 
+# camera_pose as the mapping node subscribes it: a frame waits up to pose_wait (0.5 s) for the
+# pose of its stamp, so the queue holds a second of poses at 30 Hz; with POSE_QOS's 10 a busy
+# executor lost the very poses that waiting frames needed (seen after a stand-in restart).
+POSE_PAIRING_QOS = QoSProfile(depth=30, history=HistoryPolicy.KEEP_LAST,
+                              reliability=ReliabilityPolicy.RELIABLE,
+                              durability=DurabilityPolicy.VOLATILE)
+
 # The map, candidate sets, reference points and markers: latched, so a late joiner gets the
 # latest one at once, and depth 1 so a slow subscriber sees the newest revision, not a backlog.
 LATCHED_QOS = QoSProfile(depth=1, history=HistoryPolicy.KEEP_LAST,

@@ -43,7 +43,7 @@ from visualization_msgs.msg import Marker, MarkerArray
 from nbv_common.cell import ParameterError, ParamSpec
 from nbv_common.node_main import main_with
 from nbv_common.params import load_parameters
-from nbv_common.qos import LATCHED_QOS, MAP_QOS, POSE_QOS, SENSOR_QOS
+from nbv_common.qos import LATCHED_QOS, MAP_QOS, POSE_PAIRING_QOS, SENSOR_QOS
 from nbv_interfaces.msg import VoxelMap
 from nbv_interfaces.srv import Capture, SaveMap
 from nbv_mapping import convert, mapfile
@@ -127,7 +127,7 @@ class MappingNode(Node):
                                      lambda m, a=arm: self._on_info(a, m), SENSOR_QOS,
                                      callback_group=sensors)
             self.create_subscription(PoseStamped, self.cell.topic('camera_pose', arm),
-                                     lambda m, a=arm: self._on_pose(a, m), POSE_QOS,
+                                     lambda m, a=arm: self._on_pose(a, m), POSE_PAIRING_QOS,
                                      callback_group=sensors)
         self._map_pub = self.create_publisher(VoxelMap, '/nbv/map', MAP_QOS)
         self._marker_pub = self.create_publisher(MarkerArray, '/nbv/map_markers', LATCHED_QOS)

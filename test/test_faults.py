@@ -23,7 +23,9 @@ pytestmark = pytest.mark.timeout(300)
 
 NODES = ('mapping_node', 'planner_node', 'executive_node', 'cell_standin')
 # Short step timeouts keep a goal that lost a node from waiting the defaults (60 s per plan).
-EXECUTIVE = {'plan_timeout': 10.0, 'capture_timeout': 4.0, 'move_timeout': 6.0,
+# The capture keeps the node default (10 s): right after a stand-in restart the first frames can
+# be rejected while the new publishers are being matched, and the next goal must wait that out.
+EXECUTIVE = {'plan_timeout': 10.0, 'capture_timeout': 10.0, 'move_timeout': 6.0,
              'map_timeout': 5.0}
 
 
