@@ -133,6 +133,19 @@ def write_occupied_ply(grid: VoxelGrid, path: str | Path) -> int:
 
 
 # ---- OctoMap --------------------------------------------------------------------------------
+def empty_octree(resolution: float, sensor_model: SensorModel):
+    """An empty ``octomap.OcTree`` at ``resolution`` [m] with the grid's sensor model."""
+    import octomap
+
+    tree = octomap.OcTree(resolution)
+    tree.setProbHit(sensor_model.p_hit)
+    tree.setProbMiss(sensor_model.p_miss)
+    tree.setClampingThresMin(sensor_model.p_clamp_min)
+    tree.setClampingThresMax(sensor_model.p_clamp_max)
+    tree.setOccupancyThres(sensor_model.p_occupied)
+    return tree
+
+
 def grid_to_octree(grid: VoxelGrid):
     """An ``octomap.OcTree`` holding every observed voxel of ``grid`` with its exact log-odds.
 
@@ -143,20 +156,12 @@ def grid_to_octree(grid: VoxelGrid):
     OctoMap's voxels lie on the lattice of multiples of the resolution: a grid whose origin is
     off that lattice has no voxel-for-voxel image and is refused (ValueError).
     """
-    import octomap
-
     steps = np.asarray(grid.origin) / grid.resolution
     if np.any(np.abs(steps - np.round(steps)) > 1e-6):
         raise ValueError(f'grid origin {grid.origin.tolist()} is not a multiple of the '
                          f'resolution {grid.resolution}: OctoMap voxels cannot match its voxels')
 
-    sm = grid.sensor_model
-    tree = octomap.OcTree(grid.resolution)
-    tree.setProbHit(sm.p_hit)
-    tree.setProbMiss(sm.p_miss)
-    tree.setClampingThresMin(sm.p_clamp_min)
-    tree.setClampingThresMax(sm.p_clamp_max)
-    tree.setOccupancyThres(sm.p_occupied)
+    tree = empty_octree(grid.resolution, grid.sensor_model)
     flat = grid.flat
     known = np.flatnonzero(flat != 0.0)
     if known.size == 0:

@@ -78,15 +78,9 @@ def bench_frames(count: int, scene_number: int = 1):
 
 
 def _octree(cell, bbx: bool):
-    import octomap
+    from nbv_mapping.mapfile import empty_octree
 
-    sm = cell.sensor_model
-    tree = octomap.OcTree(cell.resolution)
-    tree.setProbHit(sm.p_hit)
-    tree.setProbMiss(sm.p_miss)
-    tree.setClampingThresMin(sm.p_clamp_min)
-    tree.setClampingThresMax(sm.p_clamp_max)
-    tree.setOccupancyThres(sm.p_occupied)
+    tree = empty_octree(cell.resolution, cell.sensor_model)
     if bbx:
         tree.setBBXMin(np.asarray(cell.workspace_min, dtype=np.float64))
         tree.setBBXMax(np.asarray(cell.workspace_max, dtype=np.float64))
