@@ -132,8 +132,20 @@ def start_mapping(tmp_path, extra=None):
 
 
 def wait_ready(cell: Cell, timeout: float = 60.0):
-    """The node is up once its latched map arrives (its kernels compile or load first)."""
-    return wait_for(cell.latest_map, timeout, what='the latched /nbv/map')
+    """The node is up once its latched map arrives (its kernels compile or load first) and
+    discovery has matched every fake camera and arm publisher and every service with it.
+
+    The latched map only proves one endpoint pair matched; on a loaded machine the pose
+    publishers were seen to match seconds later than the image ones, so a first capture saw
+    frames without poses.
+    """
+    latest = wait_for(cell.latest_map, timeout, what='the latched /nbv/map')
+    wait_for(lambda: all(pub.get_subscription_count() > 0
+                         for pubs in cell.pubs.values() for pub in pubs), timeout,
+             what='the mapping node subscribed to every camera and pose topic')
+    wait_for(lambda: all(c.service_is_ready() for c in (cell.capture, cell.save, cell.reset)),
+             timeout, what='the mapping node services')
+    return latest
 
 
 def call(cell: Cell, client, request, timeout: float = 15.0):

@@ -126,6 +126,9 @@ class _Watch:
             return list(self.poses), list(self.images)
 
     def send(self, T: np.ndarray) -> None:
+        # A volatile target published before discovery matched it would be lost.
+        wait_for(lambda: self.target.get_subscription_count() > 0, 10,
+                 what='the stand-in subscribed to the target topic')
         self.target.publish(self.msgs.pose_stamped(0, T))
 
 
