@@ -12,9 +12,12 @@ Per arm it subscribes to the depth image and camera_info (sensor-data QoS) and c
   is negative, not finite or above ``max_capture_timeout`` is refused at once);
 - ``continuous``: every valid frame, at most ``max_fuse_rate`` per arm.
 
-After each change it persists the map (atomically: a crash keeps everything acknowledged) and
-publishes ``/nbv/map`` (latched); ``/nbv/map_markers`` (occupied voxels, a CUBE_LIST) and
-``/diagnostics`` (frames fused, rejected by reason) follow, throttled. ``/nbv/save_map`` writes
+In capture mode, after each change it persists the map (atomically: a crash keeps everything
+acknowledged) and publishes ``/nbv/map`` (latched). In continuous mode nothing is acknowledged
+per frame, so the map is published at most ``max_map_rate`` and persisted at most every
+``persist_period`` and at shutdown; frames over ``max_fuse_rate`` are dropped and counted.
+``/nbv/map_markers`` (occupied voxels, a CUBE_LIST) and ``/diagnostics`` (frames received,
+fused, dropped, rejected by reason; camera poses received) follow, throttled. ``/nbv/save_map`` writes
 inside ``map_dir`` only; ``/nbv/reset_map`` forgets everything (the revision still increases).
 
 A frame that cannot be used is counted under its reason and logged (throttled per arm and
@@ -71,7 +74,14 @@ NODE_SPECS = (
     ParamSpec('cell_margin', 1.0, 'A camera pose farther than this outside the workspace box '
               'is refused [m]', min=0.0, max=100.0),
     ParamSpec('map_dir', '~/.ros/nbv_maps', 'Folder of saved maps and of the persisted map'),
-    ParamSpec('persist', True, 'Persist the map after each change and restore it at start'),
+    ParamSpec('persist', True, 'Persist the map and restore it at start: in capture mode '
+              'after each change, before it is acknowledged; in continuous mode every '
+              'persist_period'),
+    ParamSpec('persist_period', 1.0, 'Continuous mode: the map is persisted at most this often, '
+              'and on shutdown (a crash loses at most this much fusion) [s]', min=0.0,
+              max=3600.0),
+    ParamSpec('max_map_rate', 10.0, 'Continuous mode: /nbv/map is published at most this often '
+              '(each message is the whole map) [Hz]', min=0.1, max=100.0),
     ParamSpec('state_file', 'mapping_state.npz', 'File name of the persisted map in map_dir'),
     ParamSpec('markers_rate', 1.0, 'Largest rate of /nbv/map_markers [Hz]', min=0.01,
               max=30.0),
@@ -110,11 +120,22 @@ class MappingNode(Node):
         self._captures: list[tuple[CaptureRequest, Future]] = []
         self._rejected: Counter = Counter()
         self._fused = Counter()
+        self._received = Counter()
+        self._poses = Counter()       # camera poses received (a silent arm shows 0)
+        self._dropped = Counter()     # continuous mode: valid frames over max_fuse_rate
+        # Continuous mode defers persisting and publishing to the housekeeping timer.
+        self._unsaved = False
+        self._unpublished = False
+        self._last_saved = self._last_published = -math.inf
         self._last_log: dict[tuple[str, str], float] = {}
         self._markers_dirty = True
         self._last_fuse_ms = 0.0
 
         sensors = MutuallyExclusiveCallbackGroup()     # frames fuse one at a time
+        # Camera poses in a group of their own, so that a pose never queues behind a frame's
+        # conversion and fusion. A pose callback that completes waiting frames fuses them
+        # under the node's lock, like the frame callbacks.
+        poses = MutuallyExclusiveCallbackGroup()
         # Services wait for frames without blocking the executor: async callbacks in their
         # own reentrant group, resumed when a fusion completes their future.
         services = ReentrantCallbackGroup()
@@ -128,7 +149,7 @@ class MappingNode(Node):
                                      callback_group=sensors)
             self.create_subscription(PoseStamped, self.cell.topic('camera_pose', arm),
                                      lambda m, a=arm: self._on_pose(a, m), POSE_PAIRING_QOS,
-                                     callback_group=sensors)
+                                     callback_group=poses)
         self._map_pub = self.create_publisher(VoxelMap, '/nbv/map', MAP_QOS)
         self._marker_pub = self.create_publisher(MarkerArray, '/nbv/map_markers', LATCHED_QOS)
         self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
@@ -182,6 +203,8 @@ class MappingNode(Node):
 
     def _on_pose(self, arm: str, msg: PoseStamped) -> None:
         state = self._arms[arm]
+        with self._lock:
+            self._poses[arm] += 1
         stamp = _stamp_ns(msg.header.stamp)
         now = self.get_clock().now().nanoseconds
         ahead = stamp - now
@@ -202,6 +225,8 @@ class MappingNode(Node):
             self._handle_frame(arm, *frame)
 
     def _on_depth(self, arm: str, msg: Image) -> None:
+        with self._lock:
+            self._received[arm] += 1
         self._handle_frame(arm, msg, time.monotonic())
 
     def _handle_frame(self, arm: str, msg: Image, received: float) -> None:
@@ -215,7 +240,11 @@ class MappingNode(Node):
             if (newest is None or newest < stamp + self._tolerance_ns) and \
                     time.monotonic() - received < self.params['pose_wait']:
                 with self._lock:
-                    state.pending = (state.pending + [(msg, received)])[-4:]
+                    state.pending.append((msg, received))
+                    overflow, state.pending = state.pending[:-4], state.pending[-4:]
+                for _ in overflow:   # counted like any other frame left without its pose
+                    self._reject(arm, 'no_pose', 'no camera pose near the frame stamp while '
+                                 'four newer frames waited for theirs')
                 return
             self._reject(arm, 'no_pose', f'no camera pose within '
                          f"{self.params['pose_tolerance'] * 1e3:g} ms of the frame stamp")
@@ -250,6 +279,7 @@ class MappingNode(Node):
         if self.params['fuse_mode'] == 'continuous':
             now = time.monotonic()
             if now - state.last_fused < 1.0 / self.params['max_fuse_rate']:
+                self._dropped[arm] += 1    # a valid frame not fused: counted, never silent
                 return
             state.last_fused = now
             self._fuse(arm, depth, intrinsics, T)
@@ -283,19 +313,40 @@ class MappingNode(Node):
         self._last_fuse_ms = 1e3 * (time.perf_counter() - t0)
         self._fused[arm] += 1
         if stats.changed:
-            self._map_changed()
+            if self.params['fuse_mode'] == 'continuous':
+                # Nothing is acknowledged per frame: a 2 MB save and a 2 MB message per fused
+                # frame would cap the fusion rate, so the timer does both at bounded rates.
+                self._unsaved = self._unpublished = self._markers_dirty = True
+            else:
+                self._map_changed()
         return True
 
     def _map_changed(self) -> None:
         """Persist (before anyone hears of the change), publish, mark the markers stale."""
-        if self._state_path is not None:
-            try:
-                mapfile.save_map(self.grid, self._state_path,
-                                 {'frame_id': self.cell.world_frame})
-            except OSError as err:
-                self.get_logger().error(f'cannot persist the map to {self._state_path}: {err}')
+        self._persist()
         self._publish_map()
         self._markers_dirty = True
+
+    def _persist(self) -> None:
+        """Write the map to the state file (holding the lock), if persistence is on."""
+        self._unsaved = False
+        self._last_saved = time.monotonic()
+        if self._state_path is None:
+            return
+        try:
+            mapfile.save_map(self.grid, self._state_path, {'frame_id': self.cell.world_frame})
+        except OSError as err:
+            self.get_logger().error(f'cannot persist the map to {self._state_path}: {err}')
+
+    def flush(self) -> None:
+        """Persist a map change not yet written (continuous mode); called at shutdown."""
+        with self._lock:
+            if self._unsaved:
+                self._persist()
+
+    def destroy_node(self) -> None:
+        self.flush()
+        super().destroy_node()
 
     def _reject(self, arm: str, reason: str, message: str, count: bool = True) -> None:
         with self._lock:
@@ -396,6 +447,8 @@ class MappingNode(Node):
 
     # ---- outputs -----------------------------------------------------------------------------
     def _publish_map(self) -> None:
+        self._unpublished = False
+        self._last_published = time.monotonic()
         msg = convert.grid_to_voxelmap(self.grid, self.cell.world_frame,
                                        self.get_clock().now().to_msg())
         self._map_pub.publish(msg)
@@ -424,6 +477,13 @@ class MappingNode(Node):
                       'last_fuse_ms': round(self._last_fuse_ms, 2)}
             values.update({f'rejected.{r}': n for r, n in sorted(self._rejected.items())})
             values.update({f'fused.{a}': n for a, n in sorted(self._fused.items())})
+            # Every frame received is fused, rejected, dropped (continuous mode, over
+            # max_fuse_rate), waiting for its pose, or (capture mode) not asked for.
+            values['frames_received'] = sum(self._received.values())
+            values.update({f'received.{a}': n for a, n in sorted(self._received.items())})
+            values.update({f'poses.{a}': self._poses[a] for a in self.cell.arm_names})
+            values['frames_dropped'] = sum(self._dropped.values())
+            values.update({f'dropped.{a}': n for a, n in sorted(self._dropped.items())})
             values['captures_waiting'] = len(self._captures)
             rejected = sum(self._rejected.values())
         status = DiagnosticStatus(
@@ -448,6 +508,15 @@ class MappingNode(Node):
                 keep = [f for f in state.pending if now - f[1] < self.params['pose_wait']]
                 stale[arm] = [f for f in state.pending if f not in keep]
                 state.pending = keep
+            now_mono = time.monotonic()
+            if self._unpublished and \
+                    now_mono - self._last_published >= 1.0 / self.params['max_map_rate']:
+                if self._unsaved and \
+                        now_mono - self._last_saved >= self.params['persist_period']:
+                    self._persist()     # saved before anyone hears of the change
+                self._publish_map()
+            elif self._unsaved and now_mono - self._last_saved >= self.params['persist_period']:
+                self._persist()
         for fut in expired:
             fut.set_result(False)
         for arm, frames in stale.items():

@@ -134,9 +134,15 @@ def test_continuous_fusion_of_both_cameras_at_30_hz_and_the_map_to_three_subscri
     sent = {a: sent1[a] - sent0[a] for a in arms}
     fused = {a: int(v1.get(f'fused.{a}', 0)) - int(v0.get(f'fused.{a}', 0)) for a in arms}
     rejected = int(v1['frames_rejected']) - int(v0['frames_rejected'])
-    # Every frame the node took is accounted: fused, or rejected under a named reason (under
-    # load, mostly no_pose: its camera pose came later than pose_wait). What is neither was
-    # dropped by the bounded best-effort queue (depth 5) in front of the node.
+    received = {a: int(v1[f'received.{a}']) - int(v0.get(f'received.{a}', 0)) for a in arms}
+    dropped = {a: int(v1.get(f'dropped.{a}', 0)) - int(v0.get(f'dropped.{a}', 0))
+               for a in arms}
+    # Every frame the node took is accounted: fused, dropped over max_fuse_rate (counted), or
+    # rejected under a named reason (under load, mostly no_pose: its camera pose came later
+    # than pose_wait); a few are in flight at the window's edges. What the node never took
+    # was dropped by the bounded best-effort queue (depth 5) in front of it.
+    taken = sum(fused.values()) + sum(dropped.values()) + rejected
+    assert abs(sum(received.values()) - taken) <= 10, (received, fused, dropped, rejected)
     reasons = {k: int(v1[k]) - int(v0.get(k, 0)) for k in v1 if k.startswith('rejected.')}
     assert sum(reasons.values()) == rejected
     for a in arms:
@@ -144,6 +150,7 @@ def test_continuous_fusion_of_both_cameras_at_30_hz_and_the_map_to_three_subscri
         # printed figures say how much): the floor only checks that the load was real.
         assert sent[a] / span >= 5.0, f'{a}: the stand-in sent only {sent[a] / span:.1f} Hz'
         assert 0 < fused[a] <= sent[a] + 5, (a, fused[a], sent[a])
+        assert received[a] <= sent[a] + 5, (a, received[a], sent[a])
     assert sum(fused.values()) + rejected <= sum(sent.values()) + 10
     assert int(v1['captures_waiting']) == 0
     assert int(v1['frames_fused']) == sum(int(v1[f'fused.{a}']) for a in arms)
@@ -166,13 +173,17 @@ def test_continuous_fusion_of_both_cameras_at_30_hz_and_the_map_to_three_subscri
         assert revs == sorted(revs) and len(set(revs)) == len(revs)
         rates.append(_rate(got, t0, t1))
     map_changes = int(v1['revision']) - int(v0['revision'])
+    # The node publishes at most max_map_rate (default 10 Hz) in continuous mode.
+    published_rate = min(map_changes / span, 10.0)
     for rate in rates:
         # Keep-last 1: a subscriber may skip a revision, never fall behind; each sees most.
-        assert rate >= 0.3 * map_changes / span, (rates, map_changes / span)
+        assert rate >= 0.3 * published_rate, (rates, published_rate)
     print(f'\ncontinuous fusion over {span:.0f} s: sent Hz '
           f'{ {a: round(sent[a] / span, 1) for a in arms} }, fused Hz '
-          f'{ {a: round(fused[a] / span, 2) for a in arms} }, dropped '
-          f'{ {a: sent[a] - fused[a] for a in arms} } of which rejected {reasons}, '
+          f'{ {a: round(fused[a] / span, 2) for a in arms} }, not fused '
+          f'{ {a: sent[a] - fused[a] for a in arms} }: lost before the node '
+          f'{ {a: sent[a] - received[a] for a in arms} }, over max_fuse_rate {dropped}, '
+          f'rejected {reasons}, '
           f'last fuse {v1["last_fuse_ms"]} ms; '
           f'fusion rate first/last third {first_rate:.2f}/{last_rate:.2f} Hz; RSS '
           f'{base / 2**20:.1f} -> {end / 2**20:.1f} MiB ({100 * growth:+.2f} %, peak '

@@ -18,7 +18,8 @@ pytest.importorskip('rclpy')
 
 ARMS = ('left', 'right')
 POSES = {'left': ring_poses(4)[0], 'right': ring_poses(4)[2]}
-PARAMS = {'capture_timeout': 3.0, 'pose_wait': 0.3, 'log_throttle': 0.0,
+# Generous waits: on a loaded machine frames and poses were seen to arrive up to a second late.
+PARAMS = {'capture_timeout': 10.0, 'pose_wait': 1.0, 'log_throttle': 0.0,
           'diagnostics_rate': 10.0, 'markers_rate': 5.0}
 
 
@@ -143,6 +144,18 @@ def wait_ready(cell: Cell, timeout: float = 60.0):
     wait_for(lambda: all(pub.get_subscription_count() > 0
                          for pubs in cell.pubs.values() for pub in pubs), timeout,
              what='the mapping node subscribed to every camera and pose topic')
+    # The writer seeing the reader does not mean the reader takes the writer's samples yet:
+    # poses go out until the node's diagnostics count one of each arm.
+    start = {arm: cell.count(f'poses.{arm}') for arm in ARMS}
+
+    def poses_arrive():
+        from nbv_mapping import convert
+        now = cell.client.node.get_clock().now().to_msg()
+        for arm in ARMS:
+            cell.pubs[arm][2].publish(convert.matrix_to_pose_stamped(POSES[arm], 'world', now))
+        return all(cell.count(f'poses.{arm}') > start[arm] for arm in ARMS)
+
+    wait_for(poses_arrive, timeout, interval=0.1, what='camera poses counted by the node')
     wait_for(lambda: all(c.service_is_ready() for c in (cell.capture, cell.save, cell.reset)),
              timeout, what='the mapping node services')
     return latest
@@ -390,6 +403,7 @@ def test_kill_9_after_a_capture_loses_nothing(node_process, ros_client, tmp_path
         node.kill9()
         with cell.lock:
             cell.maps.clear()
+            cell.diag = {}
         node_process('mapping_node', params=params)
         after = wait_ready(cell)
         assert after.revision == before.revision == r.map_revision
@@ -414,6 +428,72 @@ def test_continuous_mode_fuses_frames_at_the_configured_rate(node_process, ros_c
         assert fused <= 4.0 * elapsed + 1
         assert cell.latest_map().revision > first
         assert not capture(cell, arms=['left']).success
+        # The frames over the rate are dropped and counted: once the camera stops, every
+        # received frame is accounted for as fused, dropped or rejected.
+        wait_for(lambda: cell.count('dropped.left') >= 4, 10, what='dropped frames counted')
+        cell.streaming.update(left=False)
+
+        def settled():
+            with cell.lock:
+                d = {k: int(v) for k, v in cell.diag.items() if v.isdigit()}
+            done = d['fused.left'] + d['dropped.left'] + d['frames_rejected']
+            return d if d["received.left"] == done else None
+
+        d = wait_for(settled, 10, what='every received frame fused, dropped or rejected')
+        assert d['frames_dropped'] == d['dropped.left'] > 0
+        assert d['frames_received'] == d['received.left']
     finally:
         cell.close()
     assert not (tmp_path / 'maps' / 'mapping_state.npz').exists()   # persist off
+
+
+def test_continuous_mode_persists_periodically_and_at_shutdown(node_process, ros_client,
+                                                               tmp_path):
+    from nbv_mapping import mapfile
+    state = tmp_path / 'maps' / 'mapping_state.npz'
+    node = node_process('mapping_node', params=start_mapping(
+        tmp_path, {'fuse_mode': 'continuous', 'max_fuse_rate': 10.0, 'persist_period': 0.5,
+                   'max_map_rate': 2.0}))
+    cell = Cell(ros_client)
+    try:
+        first = wait_ready(cell).revision
+        # A scene that moves between two depths: every fused frame changes the map (a standing
+        # scene would clamp after a few frames).
+        near = render_boxes(SMALL_CAMERA, POSES['left'])
+        depths = (near, np.where(near > 0, near + 0.05, 0.0).astype(np.float32))
+        stop = threading.Event()
+
+        def feed():
+            k = 0
+            while not stop.wait(1 / 15):
+                cell.frame('left', depth=depths[k % 2])
+                k += 1
+
+        feeder = threading.Thread(target=feed, daemon=True)
+        t0 = time.monotonic()
+        feeder.start()
+        try:
+            # Persisted within persist_period of a change, without a capture or a stop.
+            wait_for(lambda: state.exists() and mapfile.load_map(state).revision > first, 10,
+                     what='the map persisted while fusing')
+            wait_for(lambda: cell.count('revision') >= first + 12, 30,
+                     what='twelve map changes')
+        finally:
+            stop.set()
+            feeder.join()
+        elapsed = time.monotonic() - t0
+        published = wait_for(lambda: (lambda m: m if m.revision == cell.count('revision')
+                                      else None)(cell.latest_map()), 10,
+                             what='the newest revision published')
+        # The map messages came at most max_map_rate (2 Hz), fewer than the changes.
+        with cell.lock:
+            revisions = [m.revision for m in cell.maps if m.revision > first]
+        assert revisions == sorted(revisions)
+        assert len(revisions) <= 2.0 * elapsed + 2 and len(revisions) < published.revision - first
+        node.stop()
+        saved = mapfile.load_map(state)
+        assert saved.revision == published.revision
+        assert np.array_equal(saved.log_odds.reshape(-1),
+                              np.frombuffer(published.log_odds, np.float32))
+    finally:
+        cell.close()
