@@ -5,7 +5,8 @@ import sys
 from typing import Callable, Sequence
 
 import rclpy
-from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.executors import (ExternalShutdownException, MultiThreadedExecutor,
+                             SingleThreadedExecutor)
 from rclpy.node import Node
 
 from nbv_common.cell import ParameterError
@@ -18,6 +19,10 @@ def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None,
              threads: int = 4) -> int:
     """Init rclpy, build the node, spin it until shutdown; return the process exit status.
 
+    ``threads`` > 1 spins a MultiThreadedExecutor (for nodes whose callbacks compute for long
+    while others must still run); 1 a SingleThreadedExecutor, which costs far less CPU per
+    message.
+
     A ParameterError from the node's constructor is logged as fatal and exits with status 2.
     """
     rclpy.init(args=args)
@@ -25,7 +30,8 @@ def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None,
     status = 0
     try:
         node = factory()
-        executor = MultiThreadedExecutor(num_threads=threads)
+        executor = (SingleThreadedExecutor() if threads == 1
+                    else MultiThreadedExecutor(num_threads=threads))
         executor.add_node(node)
         try:
             executor.spin()
@@ -44,6 +50,7 @@ def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None,
     return status
 
 
-def main_with(factory: Callable[[], Node]) -> None:
-    """``sys.exit(run_node(factory, sys.argv))``: the body of each console entry point."""
-    sys.exit(run_node(factory, sys.argv))
+def main_with(factory: Callable[[], Node], threads: int = 4) -> None:
+    """``sys.exit(run_node(factory, sys.argv, threads))``: the body of each console entry
+    point."""
+    sys.exit(run_node(factory, sys.argv, threads))

@@ -36,6 +36,7 @@ import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import Point, PoseStamped
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
+from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.node import Node
 from rclpy.task import Future
 from sensor_msgs.msg import CameraInfo, Image
@@ -123,6 +124,7 @@ class MappingNode(Node):
         self._received = Counter()
         self._poses = Counter()       # camera poses received (a silent arm shows 0)
         self._dropped = Counter()     # continuous mode: valid frames over max_fuse_rate
+        self._lost = Counter()        # frames the middleware lost before the node took them
         # Continuous mode defers persisting and publishing to the housekeeping timer.
         self._unsaved = False
         self._unpublished = False
@@ -131,19 +133,24 @@ class MappingNode(Node):
         self._markers_dirty = True
         self._last_fuse_ms = 0.0
 
-        sensors = MutuallyExclusiveCallbackGroup()     # frames fuse one at a time
-        # Camera poses in a group of their own, so that a pose never queues behind a frame's
-        # conversion and fusion. A pose callback that completes waiting frames fuses them
-        # under the node's lock, like the frame callbacks.
+        # ``main`` spins one thread; the groups and the lock keep the node correct under a
+        # multi-threaded executor too (composed into another process): frames fuse one at a
+        # time, a camera pose never queues behind a frame's fusion (a pose callback that
+        # completes waiting frames fuses them under the lock, like the frame callbacks).
+        sensors = MutuallyExclusiveCallbackGroup()
         poses = MutuallyExclusiveCallbackGroup()
         # Services wait for frames without blocking the executor: async callbacks in their
         # own reentrant group, resumed when a fusion completes their future.
         services = ReentrantCallbackGroup()
         timers = MutuallyExclusiveCallbackGroup()
         for arm in self.cell.arm_names:
+            # The middleware reports frames it lost on the way (a best-effort sample whose
+            # fragments did not all arrive): counted beside the node's own drops.
+            lost = SubscriptionEventCallbacks(
+                message_lost=lambda info, a=arm: self._on_lost(a, info))
             self.create_subscription(Image, self.cell.topic('depth_image', arm),
                                      lambda m, a=arm: self._on_depth(a, m), SENSOR_QOS,
-                                     callback_group=sensors)
+                                     callback_group=sensors, event_callbacks=lost)
             self.create_subscription(CameraInfo, self.cell.topic('camera_info', arm),
                                      lambda m, a=arm: self._on_info(a, m), SENSOR_QOS,
                                      callback_group=sensors)
@@ -223,6 +230,10 @@ class MappingNode(Node):
             pending, state.pending = state.pending, []
         for frame in pending:
             self._handle_frame(arm, *frame)
+
+    def _on_lost(self, arm: str, info) -> None:
+        with self._lock:
+            self._lost[arm] += int(info.total_count_change)
 
     def _on_depth(self, arm: str, msg: Image) -> None:
         with self._lock:
@@ -484,6 +495,8 @@ class MappingNode(Node):
             values.update({f'poses.{a}': self._poses[a] for a in self.cell.arm_names})
             values['frames_dropped'] = sum(self._dropped.values())
             values.update({f'dropped.{a}': n for a, n in sorted(self._dropped.items())})
+            values['frames_lost'] = sum(self._lost.values())
+            values.update({f'lost.{a}': self._lost[a] for a in self.cell.arm_names})
             values['captures_waiting'] = len(self._captures)
             rejected = sum(self._rejected.values())
         status = DiagnosticStatus(
@@ -549,4 +562,7 @@ def _stamp_ns(stamp) -> int:
 
 
 def main() -> None:
-    main_with(MappingNode)
+    # One thread: every callback is short (a fusion takes a few ms) and the capture service
+    # waits as a coroutine. Under two 30 Hz cameras the node used 94 % of a core with a
+    # four-thread executor and fused 3 frames a second per arm; with one, 29 % and 7 to 10.
+    main_with(MappingNode, threads=1)

@@ -105,11 +105,13 @@ def test_continuous_fusion_of_both_cameras_at_30_hz_and_the_map_to_three_subscri
     listeners = [MapListener(int(ros_env['ROS_DOMAIN_ID'])) for _ in range(3)]
     try:
         diag = Diagnostics(ros_client, arms)
-        node_process('cell_standin', params_files=[config])
+        standin = node_process('cell_standin', params_files=[config])
         mapping = node_process('mapping_node', params_files=[config])
         wait_for(lambda: int(diag.snapshot()[0].get('frames_fused', 0)) > 0, 60,
                  what='the first fused frames')
         proc = psutil.Process(mapping.pid)
+        procs = {'mapping': proc, 'stand-in': psutil.Process(standin.pid)}
+        cpu0 = {k: sum(p.cpu_times()[:2]) for k, p in procs.items()}
         t0 = time.monotonic()
         v0, sent0 = diag.snapshot()
         rss: list[tuple[float, int]] = []
@@ -123,6 +125,8 @@ def test_continuous_fusion_of_both_cameras_at_30_hz_and_the_map_to_three_subscri
                     marks[label] = diag.snapshot()
             time.sleep(0.5)
         t1 = time.monotonic()
+        cpu = {k: round(100 * (sum(p.cpu_times()[:2]) - cpu0[k]) / (t1 - t0))
+               for k, p in procs.items()}
         # Let the last diagnostics (1 Hz) arrive, then read the totals of the window.
         time.sleep(1.2)
         v1, sent1 = diag.snapshot()
@@ -141,6 +145,7 @@ def test_continuous_fusion_of_both_cameras_at_30_hz_and_the_map_to_three_subscri
     # rejected under a named reason (under load, mostly no_pose: its camera pose came later
     # than pose_wait); a few are in flight at the window's edges. What the node never took
     # was dropped by the bounded best-effort queue (depth 5) in front of it.
+    lost = {a: int(v1.get(f'lost.{a}', 0)) - int(v0.get(f'lost.{a}', 0)) for a in arms}
     taken = sum(fused.values()) + sum(dropped.values()) + rejected
     assert abs(sum(received.values()) - taken) <= 10, (received, fused, dropped, rejected)
     reasons = {k: int(v1[k]) - int(v0.get(k, 0)) for k in v1 if k.startswith('rejected.')}
@@ -182,13 +187,15 @@ def test_continuous_fusion_of_both_cameras_at_30_hz_and_the_map_to_three_subscri
           f'{ {a: round(sent[a] / span, 1) for a in arms} }, fused Hz '
           f'{ {a: round(fused[a] / span, 2) for a in arms} }, not fused '
           f'{ {a: sent[a] - fused[a] for a in arms} }: lost before the node '
-          f'{ {a: sent[a] - received[a] for a in arms} }, over max_fuse_rate {dropped}, '
+          f'{ {a: sent[a] - received[a] for a in arms} } (reported lost by the middleware '
+          f'{lost}), over max_fuse_rate {dropped}, '
           f'rejected {reasons}, '
           f'last fuse {v1["last_fuse_ms"]} ms; '
           f'fusion rate first/last third {first_rate:.2f}/{last_rate:.2f} Hz; RSS '
           f'{base / 2**20:.1f} -> {end / 2**20:.1f} MiB ({100 * growth:+.2f} %, peak '
           f'{max(r for _, r in rss) / 2**20:.1f}); map changes {map_changes / span:.2f} Hz, '
-          f'subscribers saw {[round(r, 2) for r in rates]} Hz')
+          f'subscribers saw {[round(r, 2) for r in rates]} Hz; CPU % of one core {cpu}, '
+          f'load average {os.getloadavg()[0]:.1f}')
 
 
 def test_fifty_concurrent_plans_on_a_live_graph_all_answered_correctly(node_process,
