@@ -140,7 +140,11 @@ def run(args) -> int:
         _summary(rows, result, elapsed, out)
         status = 0 if result.success else 1
     finally:
+        # The spinning thread ends before the node and the context go: a daemon thread still
+        # inside rcl at interpreter exit aborted the process ("terminate called without an
+        # active exception") after a successful run.
         executor.shutdown(timeout_sec=2.0)
+        spinner.join(timeout=5.0)
         node.destroy_node()
         rclpy.try_shutdown()
     return status

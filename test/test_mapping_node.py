@@ -452,21 +452,22 @@ def test_continuous_mode_persists_periodically_and_at_shutdown(node_process, ros
     from nbv_mapping import mapfile
     state = tmp_path / 'maps' / 'mapping_state.npz'
     node = node_process('mapping_node', params=start_mapping(
-        tmp_path, {'fuse_mode': 'continuous', 'max_fuse_rate': 10.0, 'persist_period': 0.5,
+        tmp_path, {'fuse_mode': 'continuous', 'max_fuse_rate': 30.0, 'persist_period': 0.5,
                    'max_map_rate': 2.0}))
     cell = Cell(ros_client)
     try:
         first = wait_ready(cell).revision
-        # A scene that moves between two depths: every fused frame changes the map (a standing
-        # scene would clamp after a few frames).
+        # A scene that moves between three depths: every fused frame changes the map (a
+        # standing scene would clamp after a few frames), whichever frames the node takes.
         near = render_boxes(SMALL_CAMERA, POSES['left'])
-        depths = (near, np.where(near > 0, near + 0.05, 0.0).astype(np.float32))
+        depths = [np.where(near > 0, near + shift, 0.0).astype(np.float32)
+                  for shift in (0.0, 0.05, 0.10)]
         stop = threading.Event()
 
         def feed():
             k = 0
             while not stop.wait(1 / 15):
-                cell.frame('left', depth=depths[k % 2])
+                cell.frame('left', depth=depths[k % 3])
                 k += 1
 
         feeder = threading.Thread(target=feed, daemon=True)
@@ -476,8 +477,11 @@ def test_continuous_mode_persists_periodically_and_at_shutdown(node_process, ros
             # Persisted within persist_period of a change, without a capture or a stop.
             wait_for(lambda: state.exists() and mapfile.load_map(state).revision > first, 10,
                      what='the map persisted while fusing')
-            wait_for(lambda: cell.count('revision') >= first + 12, 30,
-                     what='twelve map changes')
+            try:
+                wait_for(lambda: cell.count('revision') >= first + 12, 30,
+                         what='twelve map changes')
+            except AssertionError as err:
+                raise AssertionError(f'{err}; diagnostics {cell.diag}') from None
         finally:
             stop.set()
             feeder.join()
