@@ -284,12 +284,16 @@ class ExecutiveNode(Node):
             left = max(0.1, deadline - time.monotonic())
             response = await self._call(self._plan, request, left, 'plan')
             # The closed loop plans on the map holding every view so far: a plan on an older
-            # revision, or "no map yet" from a planner whose map is still on its way, is asked
-            # again until the plan timeout; any other refusal ends the goal.
+            # revision, "no map yet" from a planner whose map is still on its way, or no
+            # candidates yet from one whose latched candidate sets are (a goal sent right
+            # after the graph started) is asked again until the plan timeout; any other
+            # refusal ends the goal.
             if response.success and response.map_revision >= needed:
                 break
             waiting = (response.success or response.message.startswith('no map')
-                       or 'stale' in response.message)
+                       or 'stale' in response.message
+                       or ('no candidates' in response.message
+                           and 'waiting for' in response.message))
             if not waiting or time.monotonic() >= deadline:
                 why = (response.message if not response.success else
                        f'the planner still has map revision {response.map_revision}, not '

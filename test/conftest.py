@@ -121,8 +121,16 @@ def write_params(path: Path, node_name: str, params: dict[str, Any] | None,
     return path
 
 
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_makereport(item, call):
+    """Keep each phase's report on the item, so that fixtures can tell a failed test."""
+    outcome = yield
+    report = outcome.get_result()
+    setattr(item, f'report_{report.when}', report)
+
+
 @pytest.fixture
-def node_process(ros_env, tmp_path):
+def node_process(ros_env, tmp_path, request):
     """Factory: ``start(executable, params_files=(), params=None, args=(), name=None)``.
 
     Starts ``executable`` (a console script of the venv, or an argv list) with
@@ -163,6 +171,14 @@ def node_process(ros_env, tmp_path):
     yield start
     for handle in reversed(started):
         handle.stop()
+    report = getattr(request.node, 'report_call', None)
+    if report is not None and report.failed:
+        # The nodes' own account of a failure, in the test's report (CI keeps nothing else).
+        for handle in started:
+            lines = handle.log().splitlines()
+            print(f'---- {handle.name} (pid {handle.pid}), last {min(len(lines), 40)} of '
+                  f'{len(lines)} log lines ----')
+            print('\n'.join(line[:300] for line in lines[-40:]))
 
 
 class RosClient:

@@ -151,7 +151,9 @@ def test_cancel_keeps_the_map_consistent_and_a_new_goal_succeeds(graph, ros_clie
     graph()
     box = _latest_map(ros_client)
     run = ActionRun(ros_client, views=6)
-    wait_for(lambda: len(run.feedback) >= 2, 120, what='two views')
+    wait_for(lambda: len(run.feedback) >= 2 or run.result_future.done(), 120,
+             what='two views')
+    assert len(run.feedback) >= 2, f'the goal ended first: {run.result_future.result().result}'
     cancel = run.handle.cancel_goal_async()
     wait_for(cancel.done, 20, what='cancel answer')
     wrapped = run.wait()
