@@ -486,6 +486,21 @@ def test_continuous_mode_persists_periodically_and_at_shutdown(node_process, ros
             stop.set()
             feeder.join()
         elapsed = time.monotonic() - t0
+
+        seen = {'state': None, 'since': time.monotonic()}
+
+        def settled():
+            with cell.lock:
+                d = {k: int(v) for k, v in cell.diag.items() if v.isdigit()}
+            state = (d['received.left'], d['revision'])
+            if state != seen['state']:
+                seen.update(state=state, since=time.monotonic())
+            done = d['fused.left'] + d.get('dropped.left', 0) + d['frames_rejected']
+            return d['received.left'] == done and time.monotonic() - seen['since'] >= 1.0
+
+        # No frame in flight any more (every one accounted for, nothing new for a second),
+        # then the newest revision comes out (at max_map_rate).
+        wait_for(settled, 15, what='every frame fused, dropped or rejected')
         published = wait_for(lambda: (lambda m: m if m.revision == cell.count('revision')
                                       else None)(cell.latest_map()), 10,
                              what='the newest revision published')
