@@ -155,7 +155,9 @@ def test_continuous_fusion_of_both_cameras_at_30_hz_and_the_map_to_three_subscri
         # printed figures say how much): the floor only checks that the load was real.
         assert sent[a] / span >= 5.0, f'{a}: the stand-in sent only {sent[a] / span:.1f} Hz'
         assert 0 < fused[a] <= sent[a] + 5, (a, fused[a], sent[a])
-        assert received[a] <= sent[a] + 5, (a, received[a], sent[a])
+        # (sent is counted by the test's own best-effort camera_info subscription, which can
+        # lose messages too: a loose bound)
+        assert received[a] <= 1.1 * sent[a] + 10, (a, received[a], sent[a])
     assert sum(fused.values()) + rejected <= sum(sent.values()) + 10
     assert int(v1['captures_waiting']) == 0
     assert int(v1['frames_fused']) == sum(int(v1[f'fused.{a}']) for a in arms)

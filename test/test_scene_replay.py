@@ -153,9 +153,15 @@ def test_replay_rate_offset_and_topic_filter(tmp_path, node_process, ros_client)
     assert proc.proc.wait(timeout=60) == 0, proc.log()
     expected = sum(1 for s, _ in b if s >= b[0][0] + 500_000_000)
     wait_for(lambda: counter.count('/b') == expected, 10, what=f'{expected} on /b')
-    arrivals = counter.arrivals['/b']
-    span = (b[-1][0] - b[0][0] - 500_000_000) * 1e-9 / 2     # rate 2: half the time
-    assert arrivals[-1] - arrivals[0] == pytest.approx(span, rel=0.1, abs=0.02)
+    arrivals = np.asarray(counter.arrivals['/b'])
+    played = [s for s, _ in b if s >= b[0][0] + 500_000_000]
+    span = (played[-1] - played[0]) * 1e-9 / 2     # rate 2: half the time
+    # Paced, not faster than asked: the whole span at least (minus scheduling jitter), and the
+    # typical gap half the recorded one. A single late wake-up of a loaded machine stretches
+    # the span (seen: 0.54 s for 0.24 s in CI), so the span is bounded loosely above.
+    assert span * 0.9 - 0.02 <= arrivals[-1] - arrivals[0] <= span + 1.0
+    recorded_gap = np.median(np.diff(played)) * 1e-9
+    assert np.median(np.diff(arrivals)) == pytest.approx(recorded_gap / 2, rel=0.25)
     assert counter.count('/a') == 0
 
 
