@@ -491,12 +491,11 @@ class MappingNode(Node):
             # Every frame received is fused, rejected, dropped (continuous mode, over
             # max_fuse_rate), waiting for its pose, or (capture mode) not asked for.
             values['frames_received'] = sum(self._received.values())
-            values.update({f'received.{a}': n for a, n in sorted(self._received.items())})
-            values.update({f'poses.{a}': self._poses[a] for a in self.cell.arm_names})
             values['frames_dropped'] = sum(self._dropped.values())
-            values.update({f'dropped.{a}': n for a, n in sorted(self._dropped.items())})
             values['frames_lost'] = sum(self._lost.values())
-            values.update({f'lost.{a}': self._lost[a] for a in self.cell.arm_names})
+            for name, counts in (('received', self._received), ('dropped', self._dropped),
+                                 ('lost', self._lost), ('poses', self._poses)):
+                values.update({f'{name}.{a}': counts[a] for a in self.cell.arm_names})
             values['captures_waiting'] = len(self._captures)
             rejected = sum(self._rejected.values())
         status = DiagnosticStatus(
@@ -521,15 +520,12 @@ class MappingNode(Node):
                 keep = [f for f in state.pending if now - f[1] < self.params['pose_wait']]
                 stale[arm] = [f for f in state.pending if f not in keep]
                 state.pending = keep
-            now_mono = time.monotonic()
-            if self._unpublished and \
-                    now_mono - self._last_published >= 1.0 / self.params['max_map_rate']:
-                if self._unsaved and \
-                        now_mono - self._last_saved >= self.params['persist_period']:
-                    self._persist()     # saved before anyone hears of the change
-                self._publish_map()
-            elif self._unsaved and now_mono - self._last_saved >= self.params['persist_period']:
+            # Continuous mode: each at its own bounded rate (a save that is due goes first).
+            if self._unsaved and now - self._last_saved >= self.params['persist_period']:
                 self._persist()
+            if self._unpublished and \
+                    now - self._last_published >= 1.0 / self.params['max_map_rate']:
+                self._publish_map()
         for fut in expired:
             fut.set_result(False)
         for arm, frames in stale.items():

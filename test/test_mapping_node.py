@@ -2,6 +2,7 @@
 of bad input (counted under its reason, logged, the node up and the map unchanged)."""
 from __future__ import annotations
 
+from contextlib import contextmanager
 import os
 import subprocess
 import threading
@@ -85,6 +86,37 @@ class Cell:
     def count(self, key: str) -> int:
         with self.lock:
             return int(self.diag.get(key, 0))
+
+    def numbers(self) -> dict[str, int]:
+        """The integer values of the newest fusion diagnostics, by key."""
+        with self.lock:
+            return {k: int(v) for k, v in self.diag.items() if v.isdigit()}
+
+    def accounted(self, arm: str, d: dict[str, int]) -> bool:
+        """Whether in ``d`` every frame ``arm`` received is fused, dropped or rejected (the
+        test's frames all come from ``arm``)."""
+        return d.get(f'received.{arm}', 0) == (d.get(f'fused.{arm}', 0)
+                                               + d.get(f'dropped.{arm}', 0)
+                                               + d.get('frames_rejected', 0))
+
+    @contextmanager
+    def feeding(self, publish, interval: float):
+        """Call ``publish(k)`` for k = 0, 1, ... every ``interval`` [s] while the block runs."""
+        stop = threading.Event()
+
+        def feed():
+            k = 0
+            while not stop.wait(interval):
+                publish(k)
+                k += 1
+
+        feeder = threading.Thread(target=feed, daemon=True)
+        feeder.start()
+        try:
+            yield
+        finally:
+            stop.set()
+            feeder.join()
 
     # -- publishing ---------------------------------------------------------------------
     def frame(self, arm: str, *, depth=None, encoding='16UC1', image=None, info=None,
@@ -241,19 +273,8 @@ def test_empty_frames_are_fused_as_no_information(shared):
     for fill, encoding in ((0.0, '16UC1'), (np.nan, '32FC1'), (np.inf, '32FC1')):
         before = cell.latest_map().revision
         depth = np.full((SMALL_CAMERA.height, SMALL_CAMERA.width), fill, np.float32)
-        stop = threading.Event()
-
-        def feed():
-            while not stop.wait(0.05):
-                cell.frame('left', depth=depth, encoding=encoding)
-
-        feeder = threading.Thread(target=feed, daemon=True)
-        feeder.start()
-        try:
+        with cell.feeding(lambda _: cell.frame('left', depth=depth, encoding=encoding), 0.05):
             r = capture(cell, arms=['left'])
-        finally:
-            stop.set()
-            feeder.join()
         assert r.success, r.message
         assert r.map_revision == before
         assert cell.latest_map().revision == before
@@ -335,25 +356,13 @@ def test_bad_frame_is_counted_logged_and_changes_nothing(shared, case):
     before_rev = cell.latest_map().revision
     before = cell.count(f'rejected.{reason}')
     kwargs = make()
-    stop = threading.Event()
-    result = {}
-
-    def feed():
-        while not stop.wait(0.1):
-            cell.frame('left', **kwargs)
-
-    feeder = threading.Thread(target=feed, daemon=True)
-    feeder.start()
-    try:
+    with cell.feeding(lambda _: cell.frame('left', **kwargs), 0.1):
         wait_for(lambda: cell.count(f'rejected.{reason}') > before, 10,
                  what=f'diagnostics counting a {reason} rejection')
         # A capture waiting while bad frames keep coming: none is fused, and the timeout
         # message says why.
-        result['r'] = capture(cell, arms=['left'], timeout=1.5)
-    finally:
-        stop.set()
-        feeder.join()
-    assert not result['r'].success and reason in result['r'].message
+        r = capture(cell, arms=['left'], timeout=1.5)
+    assert not r.success and reason in r.message
     assert node.alive()
     assert cell.latest_map().revision == before_rev
     wait_for(lambda: f'({reason},' in node.log(), 5, what=f'a log line naming {reason}')
@@ -433,13 +442,8 @@ def test_continuous_mode_fuses_frames_at_the_configured_rate(node_process, ros_c
         wait_for(lambda: cell.count('dropped.left') >= 4, 10, what='dropped frames counted')
         cell.streaming.update(left=False)
 
-        def settled():
-            with cell.lock:
-                d = {k: int(v) for k, v in cell.diag.items() if v.isdigit()}
-            done = d['fused.left'] + d['dropped.left'] + d['frames_rejected']
-            return d if d["received.left"] == done else None
-
-        d = wait_for(settled, 10, what='every received frame fused, dropped or rejected')
+        d = wait_for(lambda: (lambda d: d if cell.accounted('left', d) else None)(
+            cell.numbers()), 10, what='every received frame fused, dropped or rejected')
         assert d['frames_dropped'] == d['dropped.left'] > 0
         assert d['frames_received'] == d['received.left']
     finally:
@@ -462,18 +466,8 @@ def test_continuous_mode_persists_periodically_and_at_shutdown(node_process, ros
         near = render_boxes(SMALL_CAMERA, POSES['left'])
         depths = [np.where(near > 0, near + shift, 0.0).astype(np.float32)
                   for shift in (0.0, 0.05, 0.10)]
-        stop = threading.Event()
-
-        def feed():
-            k = 0
-            while not stop.wait(1 / 15):
-                cell.frame('left', depth=depths[k % 3])
-                k += 1
-
-        feeder = threading.Thread(target=feed, daemon=True)
         t0 = time.monotonic()
-        feeder.start()
-        try:
+        with cell.feeding(lambda k: cell.frame('left', depth=depths[k % 3]), 1 / 15):
             # Persisted within persist_period of a change, without a capture or a stop.
             wait_for(lambda: state.exists() and mapfile.load_map(state).revision > first, 10,
                      what='the map persisted while fusing')
@@ -482,21 +476,16 @@ def test_continuous_mode_persists_periodically_and_at_shutdown(node_process, ros
                          what='twelve map changes')
             except AssertionError as err:
                 raise AssertionError(f'{err}; diagnostics {cell.diag}') from None
-        finally:
-            stop.set()
-            feeder.join()
         elapsed = time.monotonic() - t0
 
         seen = {'state': None, 'since': time.monotonic()}
 
         def settled():
-            with cell.lock:
-                d = {k: int(v) for k, v in cell.diag.items() if v.isdigit()}
-            state = (d['received.left'], d['revision'])
-            if state != seen['state']:
-                seen.update(state=state, since=time.monotonic())
-            done = d['fused.left'] + d.get('dropped.left', 0) + d['frames_rejected']
-            return d['received.left'] == done and time.monotonic() - seen['since'] >= 1.0
+            d = cell.numbers()
+            now = (d.get('received.left'), d.get('revision'))
+            if now != seen['state']:
+                seen.update(state=now, since=time.monotonic())
+            return cell.accounted('left', d) and time.monotonic() - seen['since'] >= 1.0
 
         # No frame in flight any more (every one accounted for, nothing new for a second),
         # then the newest revision comes out (at max_map_rate).
