@@ -10,6 +10,7 @@ from rclpy.executors import (ExternalShutdownException, MultiThreadedExecutor,
 from rclpy.node import Node
 
 from nbv_common.cell import ParameterError
+from nbv_common.dds import use_cell_profile
 
 # Exit status of a node that refused its parameters: launchers tell it from a crash.
 EXIT_BAD_PARAMETERS = 2
@@ -24,7 +25,10 @@ def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None,
     message.
 
     A ParameterError from the node's constructor is logged as fatal and exits with status 2.
+    The cell's DDS transport profile applies unless the user configured DDS
+    (:func:`nbv_common.dds.use_cell_profile`).
     """
+    use_cell_profile()
     rclpy.init(args=args)
     node = None
     status = 0

@@ -1,9 +1,9 @@
-"""`nbv bench mapping|plan`: the speed and agreement figures, each against its reference."""
+"""`nbv bench mapping|plan|delivery`: the speed and agreement figures, each against its reference."""
 from __future__ import annotations
 
 from nbv_tools.cli import register_modules
 
-BENCH_MODULES = ('nbv_tools.bench_mapping', 'nbv_tools.bench_plan')
+BENCH_MODULES = ('nbv_tools.bench_mapping', 'nbv_tools.bench_plan', 'nbv_tools.bench_delivery')
 
 
 def register(subparsers) -> None:

@@ -225,6 +225,7 @@ def service_timing(cell, grid, repeats: int) -> dict:
     import rclpy
 
     from nbv_common.cell import default_config_path
+    from nbv_common.dds import use_cell_profile
     from nbv_common.qos import MAP_QOS
     from nbv_interfaces.msg import VoxelMap
     from nbv_interfaces.srv import PlanViews
@@ -234,6 +235,8 @@ def service_timing(cell, grid, repeats: int) -> dict:
     # The default cell takes candidates from the stand-in's topics; here the planner makes the
     # same sets from the config (cell_candidates, as the offline part above). The override
     # goes under the node's own name: a section of the node's name outranks `-p` there.
+    # The planner node applies the profile itself; this process's participant needs it too.
+    use_cell_profile()
     own = Path(tempfile.mkdtemp(prefix='nbv-bench-')) / 'planner.yaml'
     own.write_text('planner_node:\n  ros__parameters:\n    candidate_source: config\n')
     argv = [find_executable('planner_node'), '--ros-args', '--params-file',

@@ -46,6 +46,7 @@ def run(args) -> int:
     from rclpy.executors import MultiThreadedExecutor
 
     from nbv_common.cell import CellConfig, ParameterError, default_config_path
+    from nbv_common.dds import use_cell_profile
     from nbv_common.qos import LATCHED_QOS
     from nbv_interfaces.action import Reconstruct
     from nbv_interfaces.msg import VoxelMap
@@ -63,6 +64,7 @@ def run(args) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
 
+    use_cell_profile()
     rclpy.init()
     node = rclpy.create_node('nbv_reconstruct_client')
     latest: dict = {'map': None, 'candidates': {}}

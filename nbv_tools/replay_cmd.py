@@ -36,6 +36,7 @@ def run(args) -> int:
     import rclpy
     from rclpy.executors import ExternalShutdownException
 
+    from nbv_common.dds import use_cell_profile
     from nbv_scene.bagfiles import RecordingError
     from nbv_scene.replay import Player
 
@@ -43,6 +44,7 @@ def run(args) -> int:
         print('nbv replay: --rate must be > 0, --start-offset and --delay >= 0',
               file=sys.stderr)
         return 2
+    use_cell_profile()
     rclpy.init(args=['nbv_replay', '--ros-args', *args.ros_args] if args.ros_args else None)
     node = rclpy.create_node('nbv_replay')
     player = None

@@ -19,8 +19,13 @@ from typing import Any, Callable, Iterable
 import pytest
 import yaml
 
-# Before anything imports rclpy: DDS traffic of the test process itself stays on loopback.
+# Before anything imports rclpy: DDS traffic of the test process itself stays on loopback, and
+# its participants use the cell's transport profile as the nodes do (the test process publishes
+# depth frames; the nodes it starts inherit the variable).
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+from nbv_common.dds import use_cell_profile  # noqa: E402 -- rclpy not imported by it
+
+use_cell_profile()
 
 REPO = Path(__file__).resolve().parent.parent
 VENV_BIN = Path(sys.executable).parent

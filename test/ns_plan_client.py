@@ -12,6 +12,7 @@ import time
 
 import rclpy
 
+from nbv_common.dds import use_cell_profile
 from nbv_interfaces.srv import PlanViews
 
 
@@ -20,6 +21,7 @@ def main() -> int:
     parser.add_argument('--until', choices=('success', 'stale'), required=True)
     parser.add_argument('--deadline', type=float, default=30.0)
     args = parser.parse_args()
+    use_cell_profile()
     rclpy.init()
     node = rclpy.create_node('ns_plan_client')
     client = node.create_client(PlanViews, '/nbv/plan')

@@ -17,7 +17,7 @@ import yaml
 
 from conftest import VENV_BIN
 from nbv_common.cell import default_config_path
-from netns import Hosts, netns_available
+from nbv_tools.netns import Hosts, netns_available
 
 pytestmark = [pytest.mark.timeout(300),
               pytest.mark.skipif(netns_available() is not None,

@@ -158,6 +158,11 @@ def test_continuous_fusion_of_both_cameras_at_30_hz_and_the_map_to_three_subscri
         # (sent is counted by the test's own best-effort camera_info subscription, which can
         # lose messages too: a loose bound)
         assert received[a] <= 1.1 * sent[a] + 10, (a, received[a], sent[a])
+        # With the cell's transport profile (config/fastdds.xml) the frames arrive: the
+        # built-in transports lost more than half of them on this host (docs/reliability.md).
+        assert received[a] >= 0.8 * sent[a] - 10, (
+            f'{a}: only {received[a]} of {sent[a]} frames reached the node '
+            f'(middleware reports {lost[a]} lost)')
     assert sum(fused.values()) + rejected <= sum(sent.values()) + 10
     assert int(v1['captures_waiting']) == 0
     assert int(v1['frames_fused']) == sum(int(v1[f'fused.{a}']) for a in arms)

@@ -157,27 +157,35 @@ def test_standin_serves_the_recorded_frame_of_each_commanded_pose(node_process, 
                                         'sensor_msgs/msg/PointCloud2')
     assert ref.width == len(bag.reference) and ref.header.frame_id == 'world'
 
-    def frames_at(k, n, all_recorded=False):
-        """Check the next n frames (and, if asked, more until every recorded frame of pose k
-        came by: best-effort large frames may be dropped) are recorded frames of pose k, each
-        with a camera_pose of the same stamp. Returns the recorded frame indices seen."""
+    def frames_at(k, n, all_recorded=False, after=-1):
+        """Check the next n frames stamped after ``after`` (and, if asked, more until every
+        recorded frame of pose k came by: best-effort large frames may be dropped) are
+        recorded frames of pose k, each with a camera_pose of the same stamp. Frames stamped
+        earlier that arrive late are skipped: frames and poses come on separate topics, so
+        the pose of an arrival can overtake the last frame before the move. Returns the
+        recorded frame indices seen."""
         start = len(watch.snapshot()[1])
-        seen, checked = set(), start
+        seen, checked, skipped = set(), start, 0
         recorded = left.poses[k].frames
 
         def check_new():
-            nonlocal checked
+            nonlocal checked, skipped
             poses, images = watch.snapshot()
             stamps = dict(poses)
             # Poses come reliably, frames best effort: a frame may overtake its pose.
-            while checked < len(images) and images[checked][0] in stamps:
+            while checked < len(images) and (images[checked][0] in stamps
+                                             or images[checked][0] <= after):
                 stamp, frame = images[checked]
+                if stamp <= after:
+                    skipped += 1
+                    checked += 1
+                    continue
                 assert _index_of(stamps[stamp], left.candidates) == k
                 match = [i for i, f in enumerate(recorded) if np.array_equal(f, frame)]
                 assert match, f'frame at {stamp} is not a recorded frame of pose {k}'
                 seen.add(match[0])
                 checked += 1
-            enough = checked >= start + n
+            enough = checked - skipped >= start + n
             return enough and (not all_recorded or len(seen) == len(recorded))
 
         wait_for(check_new, 15, what=f'{n} frames of pose {k}')
@@ -196,18 +204,20 @@ def test_standin_serves_the_recorded_frame_of_each_commanded_pose(node_process, 
     # While on the way: no depth frames, and never the old pose after motion began.
     assert not [s for s, _ in images if moving[0][0] <= s < arrived]
     assert all(_index_of(T, left.candidates) != 2 for s, T in poses if s > moving[0][0])
-    assert frames_at(7, 3)
+    assert frames_at(7, 3, after=arrived)
     assert 'left: moving from pose 2 to 7' in proc.log()
 
     # A target no recording is near: refused with an error naming it, the arm stays.
     off = left.candidates[7].copy()
     off[:3, 3] += (0.0, 0.0, 0.03)
+    mark = len(watch.snapshot()[0])     # the arm is at 7: its frames came from there
     watch.send(off)
     target = ', '.join(f'{v:.4f}' for v in off[:3, 3])
     wait_for(lambda: f'no recorded pose within tolerance of the target at ({target})'
              in proc.log(), 10, what='the refusal')
-    assert frames_at(7, 3)
-    assert all(_index_of(T, left.candidates) == 7 for _, T in watch.snapshot()[0][-10:])
+    assert frames_at(7, 3, after=arrived)
+    after = watch.snapshot()[0][mark:]
+    assert after and all(_index_of(T, left.candidates) == 7 for _, T in after)
 
 
 def test_standin_refuses_bad_parameters(node_process, tmp_path):

@@ -3,7 +3,8 @@
 Topology: one namespace per host, each with a veth link ``eth0`` to a bridge in a hub
 namespace. Nothing routes out: the hub has no uplink, the hosts have no default route, only
 the 10.254.N.0/24 subnet and a multicast route for DDS discovery. Every namespace and link is
-removed by ``close()``, which the fixture calls also when a test fails.
+removed by ``close()``, which test_across_hosts.py's fixture and ``nbv bench delivery
+--across-namespaces`` call also when they fail.
 """
 from __future__ import annotations
 
@@ -12,6 +13,9 @@ import random
 import shutil
 import subprocess
 from typing import Sequence
+
+# The UDP socket buffers of config/fastdds.xml [bytes].
+UDP_SOCKET_BUFFER = 4194304
 
 
 def _ip(*args: str, ns: str | None = None, check: bool = True) -> subprocess.CompletedProcess:
@@ -93,11 +97,14 @@ class Hosts:
         """DDS settings for the namespaces: discovery on the private subnet, UDP only.
 
         Fast DDS's shared-memory transport would join processes of different namespaces
-        through /dev/shm, past the links a test cuts, so the namespaces use UDPv4 alone.
+        through /dev/shm, past the links a test cuts, so the namespaces use UDPv4 alone, with
+        the socket buffers of the cell's profile (config/fastdds.xml: what separate hosts
+        running that profile use between them).
         """
         env = dict(base)
+        env.pop('FASTRTPS_DEFAULT_PROFILES_FILE', None)
         env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'SUBNET'
-        env['FASTDDS_BUILTIN_TRANSPORTS'] = 'UDPv4'
+        env['FASTDDS_BUILTIN_TRANSPORTS'] = f'UDPv4?sockets_size={UDP_SOCKET_BUFFER}'
         return env
 
     def close(self) -> None:

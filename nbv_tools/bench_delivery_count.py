@@ -1,0 +1,91 @@
+"""The counting side of `nbv bench delivery`, run as its own process (inside a namespace where
+asked): ``python -m nbv_tools.bench_delivery_count SECONDS CONFIG``.
+
+Waits until the mapping node's ``/diagnostics`` count a received frame of every arm, then
+counts for SECONDS of steady time: camera_info messages of each arm (one per frame the
+stand-in sent) and the node's ``received.<arm>`` and ``lost.<arm>``. Prints one JSON line.
+"""
+from __future__ import annotations
+
+import json
+import sys
+import threading
+import time
+
+
+def main(argv: list[str]) -> int:
+    seconds, config = float(argv[0]), argv[1]
+    from nbv_common.cell import CellConfig
+    from nbv_common.dds import use_cell_profile
+
+    arms = CellConfig.from_yaml(config).arm_names
+    use_cell_profile()
+    import rclpy
+    from diagnostic_msgs.msg import DiagnosticArray
+    from rclpy.executors import SingleThreadedExecutor
+    from sensor_msgs.msg import CameraInfo
+
+    from nbv_common.qos import SENSOR_QOS
+
+    rclpy.init()
+    node = rclpy.create_node('nbv_bench_delivery_count')
+    lock = threading.Lock()
+    values: dict[str, int] = {}
+    sent = {arm: 0 for arm in arms}
+
+    def on_diag(msg):
+        for status in msg.status:
+            if status.name.startswith('mapping_node'):
+                with lock:
+                    values.update({kv.key: int(kv.value) for kv in status.values
+                                   if kv.value.lstrip('-').isdigit()})
+
+    def on_info(_msg, arm):
+        with lock:
+            sent[arm] += 1
+
+    node.create_subscription(DiagnosticArray, '/diagnostics', on_diag, 10)
+    for arm in arms:
+        node.create_subscription(CameraInfo, f'/{arm}/camera/depth/camera_info',
+                                 lambda m, arm=arm: on_info(m, arm), SENSOR_QOS)
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+
+    def spin_until(predicate, deadline: float) -> bool:
+        while time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.05)
+            with lock:
+                if predicate():
+                    return True
+        return False
+
+    def snapshot():
+        with lock:
+            return dict(values), dict(sent)
+
+    try:
+        if not spin_until(lambda: all(values.get(f'received.{a}', 0) > 0 for a in arms),
+                          time.monotonic() + 60):
+            print('no frame of every arm reached the mapping node within 60 s', file=sys.stderr)
+            return 1
+        v0, s0 = snapshot()
+        t0 = time.monotonic()
+        spin_until(lambda: False, t0 + seconds)
+        span = time.monotonic() - t0
+        # The node reports at diagnostics_rate: let the window's last figures arrive.
+        spin_until(lambda: False, time.monotonic() + 1.0)
+        v1, s1 = snapshot()
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown()
+    out = {'span_s': round(span, 2), 'arms': {
+        a: {'sent': s1[a] - s0[a],
+            'received': v1.get(f'received.{a}', 0) - v0.get(f'received.{a}', 0),
+            'lost': v1.get(f'lost.{a}', 0) - v0.get(f'lost.{a}', 0)} for a in arms}}
+    print(json.dumps(out))
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main(sys.argv[1:]))
