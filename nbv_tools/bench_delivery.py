@@ -20,11 +20,9 @@ import json
 import os
 from pathlib import Path
 import random
-import signal
 import subprocess
 import sys
 import tempfile
-import time
 
 SETTINGS = ('built-in', 'profile')
 
@@ -87,6 +85,7 @@ def trial(setting: str, seconds: float, rate: float, namespaces: bool) -> dict:
 
     from nbv_common.cell import default_config_path
     from nbv_tools.launcher import find_executable
+    from nbv_tools.processes import end_session
 
     work = Path(tempfile.mkdtemp(prefix='nbv-bench-delivery-'))
     doc = yaml.safe_load(default_config_path().read_text())
@@ -128,25 +127,9 @@ def trial(setting: str, seconds: float, rate: float, namespaces: bool) -> dict:
         return counts
     finally:
         for proc in procs:
-            _stop(proc)
+            end_session(proc, grace=10.0)
         if hosts is not None:
             hosts.close()
-
-
-def _stop(proc: subprocess.Popen) -> None:
-    try:
-        os.killpg(proc.pid, signal.SIGINT)
-        proc.wait(timeout=10)
-    except (ProcessLookupError, PermissionError, subprocess.TimeoutExpired):
-        pass
-    try:
-        os.killpg(proc.pid, signal.SIGKILL)
-    except (ProcessLookupError, PermissionError):
-        pass
-    try:
-        proc.wait(timeout=5)
-    except subprocess.TimeoutExpired:
-        pass
 
 
 def format_table(result: dict) -> str:

@@ -19,6 +19,8 @@ from typing import Any, Callable, Iterable
 import pytest
 import yaml
 
+from nbv_tools.processes import end_session
+
 # Before anything imports rclpy: DDS traffic of the test process itself stays on loopback, and
 # its participants use the cell's transport profile as the nodes do (the test process publishes
 # depth frames; the nodes it starts inherit the variable).
@@ -104,14 +106,7 @@ class NodeProcess:
 
 def _kill_group(proc: subprocess.Popen) -> None:
     # Each process runs in its own session, so the group holds it and anything it started.
-    try:
-        os.killpg(proc.pid, signal.SIGKILL)
-    except (ProcessLookupError, PermissionError):
-        pass
-    try:
-        proc.wait(timeout=5)
-    except subprocess.TimeoutExpired:
-        pass
+    end_session(proc)
 
 
 def write_params(path: Path, node_name: str, params: dict[str, Any] | None,
