@@ -350,17 +350,22 @@ class CellConfig:
         return cls.from_yaml(default_config_path())
 
 
-def default_config_path() -> Path:
-    """config/cell.yaml of the source tree, or of the installed package share."""
-    here = Path(__file__).resolve().parent.parent / 'config' / 'cell.yaml'
+def config_file(name: str) -> Path:
+    """config/``name`` of the source tree, or of the installed package share."""
+    here = Path(__file__).resolve().parent.parent / 'config' / name
     if here.exists():
         return here
     try:
         from ament_index_python.packages import get_package_share_directory
-        return Path(get_package_share_directory('nbv_cell')) / 'config' / 'cell.yaml'
+        return Path(get_package_share_directory('nbv_cell')) / 'config' / name
     except (ImportError, LookupError) as err:
-        raise FileNotFoundError('config/cell.yaml not found in the source tree or the '
+        raise FileNotFoundError(f'config/{name} not found in the source tree or the '
                                 'nbv_cell package share') from err
+
+
+def default_config_path() -> Path:
+    """config/cell.yaml of the source tree, or of the installed package share."""
+    return config_file('cell.yaml')
 
 
 def flatten(tree: Mapping[str, Any], prefix: str = '') -> dict[str, Any]:

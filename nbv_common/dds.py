@@ -17,6 +17,8 @@ import os
 from pathlib import Path
 from typing import MutableMapping
 
+from nbv_common.cell import config_file
+
 # Setting any of these means the user configured Fast DDS themselves.
 USER_DDS_VARIABLES = ('FASTRTPS_DEFAULT_PROFILES_FILE', 'FASTDDS_DEFAULT_PROFILES_FILE',
                       'FASTDDS_BUILTIN_TRANSPORTS')
@@ -28,15 +30,7 @@ OPT_OUT_VARIABLE = 'NBV_DDS_PROFILE'
 
 def profile_path() -> Path:
     """config/fastdds.xml of the source tree, or of the installed package share."""
-    here = Path(__file__).resolve().parent.parent / 'config' / 'fastdds.xml'
-    if here.exists():
-        return here
-    try:
-        from ament_index_python.packages import get_package_share_directory
-        return Path(get_package_share_directory('nbv_cell')) / 'config' / 'fastdds.xml'
-    except (ImportError, LookupError) as err:
-        raise FileNotFoundError('config/fastdds.xml not found in the source tree or the '
-                                'nbv_cell package share') from err
+    return config_file('fastdds.xml')
 
 
 def use_cell_profile(environ: MutableMapping[str, str] | None = None) -> Path | None:
