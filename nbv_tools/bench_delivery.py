@@ -81,13 +81,17 @@ def _environment(setting: str, namespaces: bool) -> dict[str, str]:
 
 def trial(setting: str, seconds: float, rate: float, namespaces: bool) -> dict:
     """One trial: the counts of a ``seconds`` window with the given transport setting."""
+    with tempfile.TemporaryDirectory(prefix='nbv-bench-delivery-') as tmp:
+        return _trial_in(Path(tmp), setting, seconds, rate, namespaces)
+
+
+def _trial_in(work: Path, setting: str, seconds: float, rate: float, namespaces: bool) -> dict:
     import yaml
 
     from nbv_common.cell import default_config_path
     from nbv_tools.launcher import find_executable
     from nbv_tools.processes import end_session
 
-    work = Path(tempfile.mkdtemp(prefix='nbv-bench-delivery-'))
     doc = yaml.safe_load(default_config_path().read_text())
     doc['cell_standin'] = {'ros__parameters': {'travel_time': 0.3, 'start_poses': [0, 0],
                                                'camera_rate': rate}}

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import json
 import sys
-import threading
 import time
 
 
@@ -18,7 +17,8 @@ def main(argv: list[str]) -> int:
     from nbv_common.cell import CellConfig
     from nbv_common.dds import use_cell_profile
 
-    arms = CellConfig.from_yaml(config).arm_names
+    cell = CellConfig.from_yaml(config)
+    arms = cell.arm_names
     use_cell_profile()
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
@@ -29,24 +29,22 @@ def main(argv: list[str]) -> int:
 
     rclpy.init()
     node = rclpy.create_node('nbv_bench_delivery_count')
-    lock = threading.Lock()
+    # One thread spins and reads these (spin_once below): no lock needed.
     values: dict[str, int] = {}
     sent = {arm: 0 for arm in arms}
 
     def on_diag(msg):
         for status in msg.status:
             if status.name.startswith('mapping_node'):
-                with lock:
-                    values.update({kv.key: int(kv.value) for kv in status.values
-                                   if kv.value.lstrip('-').isdigit()})
+                values.update({kv.key: int(kv.value) for kv in status.values
+                               if kv.value.lstrip('-').isdigit()})
 
     def on_info(_msg, arm):
-        with lock:
-            sent[arm] += 1
+        sent[arm] += 1
 
     node.create_subscription(DiagnosticArray, '/diagnostics', on_diag, 10)
     for arm in arms:
-        node.create_subscription(CameraInfo, f'/{arm}/camera/depth/camera_info',
+        node.create_subscription(CameraInfo, cell.topic('camera_info', arm),
                                  lambda m, arm=arm: on_info(m, arm), SENSOR_QOS)
     executor = SingleThreadedExecutor()
     executor.add_node(node)
@@ -54,14 +52,12 @@ def main(argv: list[str]) -> int:
     def spin_until(predicate, deadline: float) -> bool:
         while time.monotonic() < deadline:
             executor.spin_once(timeout_sec=0.05)
-            with lock:
-                if predicate():
-                    return True
+            if predicate():
+                return True
         return False
 
     def snapshot():
-        with lock:
-            return dict(values), dict(sent)
+        return dict(values), dict(sent)
 
     try:
         if not spin_until(lambda: all(values.get(f'received.{a}', 0) > 0 for a in arms),
