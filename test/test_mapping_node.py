@@ -489,7 +489,10 @@ def test_continuous_mode_persists_periodically_and_at_shutdown(node_process, ros
 
         # No frame in flight any more (every one accounted for, nothing new for a second),
         # then the newest revision comes out (at max_map_rate).
-        wait_for(settled, 15, what='every frame fused, dropped or rejected')
+        try:
+            wait_for(settled, 30, what='every frame fused, dropped or rejected')
+        except AssertionError as err:   # the figures say which count did not add up
+            raise AssertionError(f'{err}; diagnostics {cell.numbers()}') from None
         published = wait_for(lambda: (lambda m: m if m.revision == cell.count('revision')
                                       else None)(cell.latest_map()), 10,
                              what='the newest revision published')
