@@ -46,6 +46,8 @@ def test_launch_starts_and_stops_cleanly(node_process, ros_client, tmp_path):
     launcher = node_process(['nbv', 'launch', str(config)], name='launch')
     ros_client.wait_for_node('executive_node', timeout=30)
     wait_for(lambda: 'executive_node started, pid' in launcher.log(), 10, what='start line')
+    # A SIGINT during the node's start-up is a crash, not a stop: wait until it says it is ready.
+    wait_for(lambda: 'executive ready' in launcher.log(), 30, what='the node to be ready')
     child = _child_pids(launcher, 'executive_node')
     assert len(child) == 1
     launcher.proc.send_signal(signal.SIGINT)
@@ -68,6 +70,9 @@ def test_launch_respawns_marked_nodes(node_process, ros_client, tmp_path):
     config = _config(tmp_path, ['executive_node'], respawn=['executive_node'])
     launcher = node_process(['nbv', 'launch', str(config)], name='launch')
     ros_client.wait_for_node('executive_node', timeout=30)
+    # The node joins the graph before it logs that it is ready; kill it only once it has, so
+    # the count of ready lines below is one per start.
+    wait_for(lambda: 'executive ready' in launcher.log(), 30, what='the first node to be ready')
     first = wait_for(lambda: _child_pids(launcher, 'executive_node'), 10, what='child pid')
     psutil.Process(first[0]).kill()
     wait_for(lambda: 'executive_node restarted (start 2)' in launcher.log(), 20,
@@ -75,7 +80,7 @@ def test_launch_respawns_marked_nodes(node_process, ros_client, tmp_path):
     second = wait_for(lambda: [p for p in _child_pids(launcher, 'executive_node')
                                if p != first[0]], 10, what='new child')
     # Stop it only once it is up: a SIGINT during Python's start-up is a crash, not a stop.
-    wait_for(lambda: launcher.log().count('executive ready') >= 2, 30,
+    wait_for(lambda: 'executive ready' in launcher.log().split('restarted (start 2)', 1)[-1], 30,
              what='the restarted node to be ready')
     assert second and launcher.alive()
     launcher.proc.send_signal(signal.SIGTERM)
