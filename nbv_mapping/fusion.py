@@ -30,7 +30,7 @@ import math
 import numpy as np
 
 from nbv_mapping.camera import CameraIntrinsics
-from nbv_mapping.fusion_kernels import fuse_frame, world_points
+from nbv_mapping.fusion_kernels import _PAD, frame_transforms, fuse_frame, world_points
 from nbv_mapping.grid import VoxelGrid
 
 # Levels of the dilated-depth pyramid: level k holds, per tile of 2^k x 2^k pixels, the deepest
@@ -91,6 +91,18 @@ class DepthIntegrator:
         self._stamps = np.zeros(0, dtype=np.uint8)
         self._stamp = 0
         self._image_key: tuple | None = None
+        self._G = np.eye(4, dtype=np.float32)
+        self._A = np.eye(4)
+        self._model_key = None
+        self._model_values = ()
+
+    def _model(self, sm) -> tuple:
+        """float32 (l_hit, l_max, l_miss, l_min) of a sensor model, kept for the next frame."""
+        if sm != self._model_key:
+            self._model_values = tuple(np.float32(v) for v in (sm.l_hit, sm.l_max, sm.l_miss,
+                                                               sm.l_min))
+            self._model_key = sm
+        return self._model_values
 
     def _next_stamp(self, num_voxels: int) -> int:
         # One byte per voxel (plus a spare slot for pixels without a hit) keeps the scratch in
@@ -130,7 +142,9 @@ class DepthIntegrator:
         for k in range(_LEVELS + 1):
             z_k = intrinsics.fx * foot / (_TAU * 2.0 ** (k - 1)) if k else 0.0
             self._levels[k] = (offsets[k], widths[k], 2.0 ** -k, z_k)
-        self._iota = np.arange(self._iota_limit, dtype=np.float32)
+        # Runs of the miss pass are computed in whole blocks (fusion_kernels._PAD), so iota
+        # reaches a block past the longest row.
+        self._iota = np.arange(self._iota_limit + _PAD, dtype=np.float32)
         self._a_cols, self._b_rows = _pixel_rays(intrinsics)
         self._a_sq = self._a_cols * self._a_cols
         self._image_key = key
@@ -151,28 +165,31 @@ class DepthIntegrator:
         or a pose that is not a finite rigid transform; the grid is then unchanged.
         """
         depth = check_depth(depth, intrinsics, negative=False)  # the hit pass checks the sign
-        T = check_pose(T_world_cam)
+        T = np.ascontiguousarray(T_world_cam, dtype=np.float64)
+        if T.shape != (4, 4):
+            raise ValueError(f'T_world_cam must be a finite (4, 4) matrix, got shape {T.shape}')
         nx, ny, nz = grid.size
         if grid.num_voxels >= 2**31 - 1 or max(nx, ny, nz) > self._iota_limit:
             raise ValueError(f'grid of {grid.size} voxels is larger than supported')
         res = grid.resolution
+        # Optical frame -> grid coordinates (G) and world -> optical frame (A), with the checks
+        # of check_pose, in one compiled call.
+        status = frame_transforms(T, grid.origin, res, self._G, self._A)
+        if status:
+            check_pose(T)  # raises with the reason
+            raise AssertionError('unreachable: frame_transforms and check_pose disagree')
         foot = self.footprint * res
         self._prepare_image(intrinsics, foot)
-        sm = grid.sensor_model
+        l_hit, l_max, l_miss, l_min = self._model(grid.sensor_model)
         limit = self.max_range ** 2 if self.max_range > 0 else np.inf
         stamp = np.uint8(self._next_stamp(grid.num_voxels))
-        # Optical frame -> grid coordinates: world, shifted to the origin, in voxels.
-        G = np.eye(4)
-        G[:3, :3] = T[:3, :3] / res
-        G[:3, 3] = (T[:3, 3] - grid.origin) / res
         valid, hits, misses, changed, negative = fuse_frame(
-            depth, self._a_cols, self._a_sq, self._b_rows, G.astype(np.float32), nx, ny, nz,
+            depth, self._a_cols, self._a_sq, self._b_rows, self._G, nx, ny, nz,
             np.float32(min(limit, 3.0e38)), self._stamps, stamp, self._lookup,
             self._offsets, self._widths, self._heights, self._coarse, self._coarse_offsets,
             self._row, self._levels, self._iota, float(intrinsics.fx), float(intrinsics.fy),
-            float(intrinsics.cx), float(intrinsics.cy), _rigid_inverse(T), grid.origin, res,
-            limit, self.miss_margin, foot, grid.log_odds, np.float32(sm.l_hit),
-            np.float32(sm.l_max), np.float32(sm.l_miss), np.float32(sm.l_min))
+            float(intrinsics.cx), float(intrinsics.cy), self._A, grid.origin, res,
+            limit, self.miss_margin, foot, grid.log_odds, l_hit, l_max, l_miss, l_min)
         if negative:
             # Refused before anything changed: only the scratch stamps were written.
             raise ValueError(f'depth holds {negative} negative finite values; no return is 0, '
@@ -243,15 +260,6 @@ def check_pose(T_world_cam: np.ndarray) -> np.ndarray:
         raise ValueError('T_world_cam must be a rigid transform (orthonormal rotation, '
                          'last row 0 0 0 1)')
     return T
-
-
-def _rigid_inverse(T: np.ndarray) -> np.ndarray:
-    """Inverse (4, 4) of a rigid transform."""
-    inv = np.eye(4)
-    R = T[:3, :3]
-    inv[:3, :3] = R.T
-    inv[:3, 3] = R.T @ -T[:3, 3]
-    return inv
 
 
 def _pixel_rays(intrinsics: CameraIntrinsics) -> tuple[np.ndarray, np.ndarray]:

@@ -16,6 +16,8 @@ _F32 = np.float32
 # NaN or infinity (the pass compares against a large finite "never" depth instead).
 _MISS_MATH = {'arcp', 'contract', 'afn', 'nsz'}
 _NEVER = np.float32(3.0e38)
+# The miss pass computes its runs in whole blocks of this many voxels (see _apply_misses).
+_PAD = 16
 
 
 @njit(cache=True, error_model='numpy')
@@ -34,6 +36,47 @@ def world_points(depth, a_cols, b_rows, T, out):
             out[v, u, 0] = t03 + d * (t00 * a + g0)
             out[v, u, 1] = t13 + d * (t10 * a + g1)
             out[v, u, 2] = t23 + d * (t20 * a + g2)
+
+
+@njit(cache=True, error_model='numpy')
+def frame_transforms(T, origin, res, G, A):
+    """Check the camera pose T (4, 4) float64 and fill the frame's two transforms; return 0, or
+    1 when T is not finite, 2 when it is not rigid (then G and A are left as they were).
+
+    G (4, 4) float32: optical frame -> grid coordinates (world, shifted to ``origin``, in
+    voxels of ``res`` [m]). A (4, 4) float64: world -> optical frame (T's inverse).
+    One compiled call in place of numpy's small-matrix steps, which cost about 65 us of Python
+    per frame (2 to 3 % of it).
+    """
+    for i in range(4):
+        for j in range(4):
+            if not math.isfinite(T[i, j]):
+                return 1
+    worst = 0.0
+    for i in range(3):
+        for j in range(3):
+            dot = T[0, i] * T[0, j] + T[1, i] * T[1, j] + T[2, i] * T[2, j]
+            worst = max(worst, abs(dot - (1.0 if i == j else 0.0)))
+    det = (T[0, 0] * (T[1, 1] * T[2, 2] - T[2, 1] * T[1, 2])
+           - T[1, 0] * (T[0, 1] * T[2, 2] - T[2, 1] * T[0, 2])
+           + T[2, 0] * (T[0, 1] * T[1, 2] - T[1, 1] * T[0, 2]))
+    if (worst > 1e-6 or det < 0.0 or T[3, 0] != 0.0 or T[3, 1] != 0.0 or T[3, 2] != 0.0
+            or T[3, 3] != 1.0):
+        return 2
+    for i in range(4):
+        for j in range(4):
+            G[i, j] = 0.0
+            A[i, j] = 0.0
+    G[3, 3] = 1.0
+    A[3, 3] = 1.0
+    for i in range(3):
+        for j in range(3):
+            G[i, j] = T[i, j] / res
+            A[i, j] = T[j, i]
+        G[i, 3] = (T[i, 3] - origin[i]) / res
+    for i in range(3):
+        A[i, 3] = -(A[i, 0] * T[0, 3] + A[i, 1] * T[1, 3] + A[i, 2] * T[2, 3])
+    return 0
 
 
 @njit(cache=True, error_model='numpy', fastmath={'nsz', 'contract'})
@@ -57,7 +100,7 @@ def _stamp_hits(depth, a_cols, a_sq, b_rows, T, nx, ny, nz, limit, stamps, stamp
     t00, t01, t02, t03 = T[0, 0], T[0, 1], T[0, 2], T[0, 3]
     t10, t11, t12, t13 = T[1, 0], T[1, 1], T[1, 2], T[1, 3]
     t20, t21, t22, t23 = T[2, 0], T[2, 1], T[2, 2], T[2, 3]
-    slots = np.empty(width, dtype=np.int32)
+    slots = np.empty(width, dtype=np.uint32)
     # Per-column counts (float32, exact below 2^24 rows) rather than two running sums: a sum
     # carried across the row would keep the loop from using all eight float32 lanes.
     valid_cols = np.zeros(width, dtype=np.float32)
@@ -201,18 +244,6 @@ def _bounded(x):
 
 
 @njit(cache=True, inline='always', error_model='numpy')
-def _clip(a, b, lo, hi):
-    """Narrow [lo, hi) to the integers i with a + b * i >= 0."""
-    if b > 0.0:
-        lo = max(lo, math.ceil(_bounded(-a / b)))
-    elif b < 0.0:
-        hi = min(hi, math.floor(_bounded(-a / b)) + 1)
-    elif a < 0.0:
-        hi = lo
-    return lo, hi
-
-
-@njit(cache=True, inline='always', error_model='numpy')
 def _clip_ball(px, py, pz, sx, sy, sz, limit, lo, hi):
     """Narrow [lo, hi) to the i with |p + i s|^2 <= limit (a line meets a ball in a segment)."""
     if limit == np.inf:
@@ -297,39 +328,65 @@ def _apply_misses(log_odds, lookup, levels, iota, width, height, fx, fy, cx, cy,
         u_lo, u_hi, v_lo, v_hi = _return_box(lookup, levels, width, height)
         if u_lo >= u_hi:
             return 0, 0
+    # The row clipping's half-planes, a . (x, y, z, 1) >= 0 in the optical frame: z ahead,
+    # the footprint overlapping the image (multiplied by z > 0), the centre inside the return
+    # box (a box side at the image border constrains nothing: centres are clamped to it).
+    planes = np.zeros((9, 4))
+    count = 0
+    use_u_lo = 1.0 if u_lo > 0.0 else 0.0
+    use_u_hi = 1.0 if u_hi < width else 0.0
+    use_v_lo = 1.0 if v_lo > 0.0 else 0.0
+    use_v_hi = 1.0 if v_hi < height else 0.0
+    for row in ((0.0, 0.0, 1.0, -1e-6, 1.0), (fx, 0.0, cu, eu, 1.0),
+                (-fx, 0.0, width - cu, eu, 1.0), (0.0, fy, cv, ev, 1.0),
+                (0.0, -fy, height - cv, ev, 1.0), (fx, 0.0, cu - u_lo, 0.0, use_u_lo),
+                (-fx, 0.0, u_hi - cu, 0.0, use_u_hi), (0.0, fy, cv - v_lo, 0.0, use_v_lo),
+                (0.0, -fy, v_hi - cv, 0.0, use_v_hi)):
+        if row[4] > 0.0:
+            for i in range(4):
+                planes[count, i] = row[i]
+            count += 1
+    index = np.zeros(nx + _PAD, dtype=np.uint32)
+    need = np.zeros(nx + _PAD, dtype=np.float32)
+    row_lo = np.zeros(ny)
+    row_hi = np.zeros(ny)
     misses = 0
     changed = 0
     for iz in range(nz):
         wz = origin[2] + (iz + 0.5) * res
-        index = np.zeros(nx, dtype=np.int32)
-        need = np.zeros(nx, dtype=np.float32)
+        wx = origin[0] + 0.5 * res
+        wy = origin[1] + 0.5 * res
+        # Camera coordinates of the first voxel of row iy = 0, their step per iy and per ix.
+        qx = A[0, 0] * wx + A[0, 1] * wy + A[0, 2] * wz + A[0, 3]
+        qy = A[1, 0] * wx + A[1, 1] * wy + A[1, 2] * wz + A[1, 3]
+        qz = A[2, 0] * wx + A[2, 1] * wy + A[2, 2] * wz + A[2, 3]
+        ux, uy, uz = A[0, 1] * res, A[1, 1] * res, A[2, 1] * res
+        # Along a row a half-plane reads a + i b >= 0 (i the voxel index), with a linear in
+        # iy and b the same for every row: the slab's rows are clipped together (vector code).
+        row_lo[:] = 0.0
+        row_hi[:] = nx
+        for c in range(count):
+            p0, p1, p2, p3 = planes[c, 0], planes[c, 1], planes[c, 2], planes[c, 3]
+            a0 = p0 * qx + p1 * qy + p2 * qz + p3
+            da = p0 * ux + p1 * uy + p2 * uz
+            b = p0 * sx + p1 * sy + p2 * sz
+            if b > 0.0:
+                r = -1.0 / b
+                for iy in range(ny):
+                    row_lo[iy] = max(row_lo[iy], math.ceil(_bounded((a0 + iy * da) * r)))
+            elif b < 0.0:
+                r = -1.0 / b
+                for iy in range(ny):
+                    row_hi[iy] = min(row_hi[iy], math.floor(_bounded((a0 + iy * da) * r)) + 1.0)
+            else:
+                for iy in range(ny):
+                    row_hi[iy] = min(row_hi[iy], nx if a0 + iy * da >= 0.0 else 0.0)
         for iy in range(ny):
-            wy = origin[1] + (iy + 0.5) * res
-            wx = origin[0] + 0.5 * res
-            px = A[0, 0] * wx + A[0, 1] * wy + A[0, 2] * wz + A[0, 3]
-            py = A[1, 0] * wx + A[1, 1] * wy + A[1, 2] * wz + A[1, 3]
-            pz = A[2, 0] * wx + A[2, 1] * wy + A[2, 2] * wz + A[2, 3]
-            # Seen: z > 1e-6, and the footprint overlaps the image, which multiplied by z > 0
-            # reads fx x + (cx + 0.5) z + fx foot >= 0 and fx x + (cx + 0.5 - W) z - fx foot < 0
-            # (likewise in y); all linear in ix.
-            lo, hi = 0, nx
-            lo, hi = _clip(pz - 1e-6, sz, lo, hi)
-            lo, hi = _clip(fx * px + cu * pz + eu, fx * sx + cu * sz, lo, hi)
-            lo, hi = _clip(eu - fx * px - (cu - width) * pz, -fx * sx - (cu - width) * sz, lo, hi)
-            lo, hi = _clip(fy * py + cv * pz + ev, fy * sy + cv * sz, lo, hi)
-            lo, hi = _clip(ev - fy * py - (cv - height) * pz, -fy * sy - (cv - height) * sz,
-                           lo, hi)
+            lo, hi = int(row_lo[iy]), int(row_hi[iy])
+            if lo >= hi:
+                continue
+            px, py, pz = qx + iy * ux, qy + iy * uy, qz + iy * uz
             lo, hi = _clip_ball(px, py, pz, sx, sy, sz, limit, lo, hi)
-            # Within the return box: fx x + (cu - u_lo) z >= 0 and fx x + (cu - u_hi) z < 0
-            # (a box side at the image border constrains nothing: centres are clamped to it).
-            if u_lo > 0.0:
-                lo, hi = _clip(fx * px + (cu - u_lo) * pz, fx * sx + (cu - u_lo) * sz, lo, hi)
-            if u_hi < width:
-                lo, hi = _clip((u_hi - cu) * pz - fx * px, (u_hi - cu) * sz - fx * sx, lo, hi)
-            if v_lo > 0.0:
-                lo, hi = _clip(fy * py + (cv - v_lo) * pz, fy * sy + (cv - v_lo) * sz, lo, hi)
-            if v_hi < height:
-                lo, hi = _clip((v_hi - cv) * pz - fy * py, (v_hi - cv) * sz - fy * sy, lo, hi)
             lo = max(lo, 0)
             hi = max(min(hi, nx), lo)
             if lo == hi:
@@ -348,7 +405,10 @@ def _apply_misses(log_odds, lookup, levels, iota, width, height, fx, fy, cx, cy,
                 x0, y0, z0 = _F32(px + j * sx), _F32(py + j * sy), _F32(pz + j * sz)
                 run_index = index[j - lo:]
                 run_need = need[j - lo:]
-                for i in range(end - j):
+                # Rounded up to whole vectors (16 lanes): runs are short, and a scalar
+                # remainder would cost as much as the vector body. The extra entries lie past
+                # the run (overwritten by the next run, or past the row's end) and are never read.
+                for i in range((end - j + _PAD - 1) & -_PAD):
                     t = iota[i]
                     x = x0 + t * sx32
                     y = y0 + t * sy32
@@ -375,12 +435,16 @@ def _apply_misses(log_odds, lookup, levels, iota, width, height, fx, fy, cx, cy,
     return misses, changed
 
 
-@njit(cache=True, error_model='numpy')
 def fuse_frame(depth, a_cols, a_sq, b_rows, G, nx, ny, nz, hit_limit, stamps, stamp, lookup,
                offsets, widths, heights, coarse, coarse_offsets, row, levels, iota, fx, fy, cx,
                cy, A, origin, res, limit, margin, foot, log_odds, l_hit, l_max, l_miss, l_min):
-    """One frame, start to end (one call from Python); return (returns, hits, misses, changed,
-    negative depths). With negative depths or no returns the grid is left untouched."""
+    """One frame, start to end; return (returns, hits, misses, changed, negative depths). With
+    negative depths or no returns the grid is left untouched.
+
+    Plain Python on purpose: as one compiled kernel calling the four passes, the frame ran
+    about 30 % slower once loaded from numba's cache than freshly compiled (measured with
+    ``nbv bench mapping``); four dispatches cost a few microseconds.
+    """
     height, width = depth.shape
     tiles = coarse[coarse_offsets[1]:coarse_offsets[1] + widths[1] * heights[1]]
     valid, negative = _stamp_hits(depth, a_cols, a_sq, b_rows, G, nx, ny, nz, hit_limit, stamps,

@@ -110,10 +110,34 @@ def test_depth_shape_and_dtype_are_checked(bad):
 
 
 @pytest.mark.parametrize('T', [np.eye(3), np.full((4, 4), np.nan), np.diag([1.0, 1.0, 2.0, 1.0]),
-                               np.diag([1.0, 1.0, -1.0, 1.0])])
+                               np.diag([1.0, 1.0, -1.0, 1.0]),
+                               np.eye(4) + np.eye(4, k=-3) * 0.1])  # last row 0.1 0 0 1
 def test_pose_is_checked(T):
     with pytest.raises(ValueError):
         integrate_depth(column(), flat_depth(0.65), COLUMN_CAMERA, T)
+
+
+def test_frame_transforms_match_the_pose_and_its_inverse():
+    from nbv_mapping.fusion_kernels import frame_transforms
+
+    T = look_at([0.3, -0.8, 0.6], [0.1, 0.2, 0.05])
+    origin, res = np.array([-0.5, -0.5, 0.0]), 0.01
+    G, A = np.zeros((4, 4), np.float32), np.zeros((4, 4))
+    assert frame_transforms(T, origin, res, G, A) == 0
+    expected = np.eye(4)
+    expected[:3, :3] = T[:3, :3] / res
+    expected[:3, 3] = (T[:3, 3] - origin) / res
+    assert np.array_equal(G, expected.astype(np.float32))
+    np.testing.assert_allclose(A, np.linalg.inv(T), atol=1e-12)
+    bad = T.copy()
+    bad[0, 0] = np.inf
+    assert frame_transforms(bad, origin, res, G, A) == 1
+    bad = T.copy()
+    bad[3, 0] = 0.1
+    assert frame_transforms(bad, origin, res, G, A) == 2
+    bad = T @ np.diag([1.0, 1.0, -1.0, 1.0])  # a reflection: orthonormal, det -1
+    assert frame_transforms(bad, origin, res, G, A) == 2
+    np.testing.assert_allclose(A, np.linalg.inv(T), atol=1e-12)  # left as it was
 
 
 def test_depth_to_points_lies_on_the_rays():
