@@ -61,6 +61,9 @@ class Cell:
         self.save = node.create_client(SaveMap, '/nbv/save_map')
         self.reset = node.create_client(Trigger, '/nbv/reset_map')
         self.streaming: dict[str, bool] = {}
+        # Held for one pass of the stream: a switch (``stream``) returns only once no frame of
+        # an arm switched off can still be stamped.
+        self._stream_lock = threading.Lock()
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._stream, daemon=True)
         self._thread.start()
@@ -145,9 +148,16 @@ class Cell:
     def _stream(self) -> None:
         # Good frames at ~15 Hz for the arms switched on: a camera on a standing arm.
         while not self._stop.wait(1 / 15):
-            for arm, on in list(self.streaming.items()):
-                if on:
-                    self.frame(arm)
+            with self._stream_lock:
+                for arm, on in list(self.streaming.items()):
+                    if on:
+                        self.frame(arm)
+
+    def stream(self, **arms: bool) -> None:
+        """Switch the stream of the named arms on or off; no frame of an arm switched off is
+        stamped after this returns (a capture requested next must not see one)."""
+        with self._stream_lock:
+            self.streaming.update(arms)
 
     def close(self) -> None:
         self._stop.set()
@@ -235,11 +245,11 @@ def shared(tmp_path_factory):
 def test_capture_fuses_one_settled_frame_per_arm(shared):
     node, cell, _ = shared
     before = cell.latest_map().revision
-    cell.streaming.update(left=True, right=True)
+    cell.stream(left=True, right=True)
     try:
         r = capture(cell)
     finally:
-        cell.streaming.update(left=False, right=False)
+        cell.stream(left=False, right=False)
     assert r.success, r.message
     assert sorted(r.arms_fused) == ['left', 'right']
     assert r.map_revision == before + 2
@@ -403,10 +413,10 @@ def test_kill_9_after_a_capture_loses_nothing(node_process, ros_client, tmp_path
     cell = Cell(ros_client)
     try:
         wait_ready(cell)
-        cell.streaming.update(left=True)
+        cell.stream(left=True)
         r = capture(cell, arms=['left'])
         assert r.success, r.message
-        cell.streaming.update(left=False)
+        cell.stream(left=False)
         before = wait_for(lambda: (lambda m: m if m.revision == r.map_revision else None)(
             cell.latest_map()), 10, what='the captured map')
         node.kill9()
@@ -431,7 +441,7 @@ def test_continuous_mode_fuses_frames_at_the_configured_rate(node_process, ros_c
     try:
         first = wait_ready(cell).revision
         t0 = time.monotonic()
-        cell.streaming.update(left=True)      # 15 frames per second
+        cell.stream(left=True)      # 15 frames per second
         wait_for(lambda: cell.count('fused.left') >= 4, 20, what='four fused frames')
         fused, elapsed = cell.count('fused.left'), time.monotonic() - t0
         assert fused <= 4.0 * elapsed + 1
@@ -440,7 +450,7 @@ def test_continuous_mode_fuses_frames_at_the_configured_rate(node_process, ros_c
         # The frames over the rate are dropped and counted: once the camera stops, every
         # received frame is accounted for as fused, dropped or rejected.
         wait_for(lambda: cell.count('dropped.left') >= 4, 10, what='dropped frames counted')
-        cell.streaming.update(left=False)
+        cell.stream(left=False)
 
         d = wait_for(lambda: (lambda d: d if cell.accounted('left', d) else None)(
             cell.numbers()), 10, what='every received frame fused, dropped or rejected')
