@@ -80,11 +80,9 @@ def frame_transforms(T, origin, res, G, A):
 
 
 @njit(cache=True, error_model='numpy', fastmath={'nsz', 'contract'})
-def _stamp_hits(depth, a_cols, a_sq, b_rows, T, nx, ny, nz, limit, stamps, stamp, returns,
-                tiles):
-    """Stamp the voxel holding each return within range, copy the returns into ``returns``
-    (H * W, no return -> 0) and their maxima over 2 x 2 tiles into ``tiles`` (the first level
-    of the footprint pyramid, made while the rows are in cache); return (returns, negative
+def _stamp_hits(depth, a_cols, a_sq, b_rows, T, nx, ny, nz, limit, stamps, stamp, returns):
+    """Stamp the voxel holding each return within range and copy the returns into ``returns``
+    (H * W, no return -> 0: level 0 of the footprint pyramid); return (returns, negative
     finite depths seen).
 
     ``T`` maps optical-frame points to grid coordinates (world, shifted to the grid origin and
@@ -131,12 +129,6 @@ def _stamp_hits(depth, a_cols, a_sq, b_rows, T, nx, ny, nz, limit, stamps, stamp
             slots[u] = np.int32(flat if ok else dummy)
         for u in range(width):
             stamps[slots[u]] = stamp
-        tile_width = (width + 1) // 2
-        if v % 2 == 1:
-            _max_down(returns[base - width:base + width], width, 2,
-                      tiles[(v // 2) * tile_width:(v // 2 + 1) * tile_width])
-        elif v == height - 1:  # an odd last row pairs with itself
-            _max_down(out, width, 1, tiles[(v // 2) * tile_width:(v // 2 + 1) * tile_width])
     valid = 0
     negative = 0
     for u in range(width):
@@ -187,21 +179,32 @@ def _apply_hits(log_odds, stamps, stamp, l_hit, l_max):
     return hits, changed
 
 
+@njit(cache=True, inline='always', error_model='numpy')
+def _larger(p, q):
+    """max(p, q) for values that are never NaN, written as the select that LLVM turns into
+    vector max instructions (numba's max() kept these loops scalar: 3.5x slower)."""
+    return p if p > q else q
+
+
 @njit(cache=True, error_model='numpy')
-def _max_down(src, sw, sh, dst):
-    """dst (ceil(sh/2) x ceil(sw/2)) = max of each 2 x 2 tile of src (sh x sw, flat)."""
+def _max_down(src, sw, sh, dst, tmp):
+    """dst (ceil(sh/2) x ceil(sw/2)) = max of each 2 x 2 tile of src (sh x sw, flat); tmp holds
+    sw values (the pair of rows, merged first: two contiguous loops instead of one strided)."""
     w = (sw + 1) // 2
     h = (sh + 1) // 2
     pairs = sw // 2
     for v in range(h):
         r0 = 2 * v * sw
         r1 = r0 + sw if 2 * v + 1 < sh else r0  # an odd last row pairs with itself
-        out = v * w
+        upper = src[r0:r0 + sw]
+        lower = src[r1:r1 + sw]
+        for x in range(sw):
+            tmp[x] = _larger(upper[x], lower[x])
+        out = dst[v * w:(v + 1) * w]
         for u in range(pairs):
-            dst[out + u] = max(max(src[r0 + 2 * u], src[r0 + 2 * u + 1]),
-                               max(src[r1 + 2 * u], src[r1 + 2 * u + 1]))
+            out[u] = _larger(tmp[2 * u], tmp[2 * u + 1])
         if pairs < w:  # an odd last column
-            dst[out + pairs] = max(src[r0 + sw - 1], src[r1 + sw - 1])
+            out[pairs] = tmp[sw - 1]
 
 
 @njit(cache=True, error_model='numpy')
@@ -210,29 +213,31 @@ def _max_3x3(src, w, h, dst, row):
     for v in range(h):
         up = (v - 1) * w if v > 0 else v * w
         down = (v + 1) * w if v + 1 < h else v * w
-        mid = v * w
+        above = src[up:up + w]
+        here = src[v * w:v * w + w]
+        below = src[down:down + w]
         for u in range(w):
-            row[u] = max(max(src[up + u], src[mid + u]), src[down + u])
-        dst[mid] = max(row[0], row[1]) if w > 1 else row[0]
+            row[u] = _larger(_larger(above[u], here[u]), below[u])
+        out = dst[v * w:v * w + w]
+        out[0] = _larger(row[0], row[1]) if w > 1 else row[0]
         for u in range(w - 2):
-            dst[mid + u + 1] = max(max(row[u], row[u + 1]), row[u + 2])
+            out[u + 1] = _larger(_larger(row[u], row[u + 1]), row[u + 2])
         if w > 1:
-            dst[mid + w - 1] = max(row[w - 2], row[w - 1])
+            out[w - 1] = _larger(row[w - 2], row[w - 1])
 
 
 @njit(cache=True, error_model='numpy')
 def _build_footprints(width, height, lookup, offsets, widths, heights, coarse, coarse_offsets,
                       row):
-    """Given level 0 of ``lookup`` (the returns, no return -> 0) and the max-of-2x2-tiles image
-    in ``coarse`` (``_stamp_hits`` makes it), fill level k >= 1: the 3 x 3 dilation of the
-    max-of-2^k-tiles image, which ``coarse`` holds (at ``coarse_offsets``)."""
+    """Given level 0 of ``lookup`` (the returns, no return -> 0), fill level k >= 1: the 3 x 3
+    dilation of the max-of-2^k-tiles image, which ``coarse`` holds (at ``coarse_offsets``);
+    ``row`` is scratch of ``width`` values."""
     src = lookup[:height * width]
     sw, sh = width, height
     for k in range(1, offsets.size):
         w, h = widths[k], heights[k]
         tiles = coarse[coarse_offsets[k]:coarse_offsets[k] + w * h]
-        if k > 1:
-            _max_down(src, sw, sh, tiles)
+        _max_down(src, sw, sh, tiles, row)
         _max_3x3(tiles, w, h, lookup[offsets[k]:offsets[k] + w * h], row)
         src, sw, sh = tiles, w, h
 
@@ -446,9 +451,8 @@ def fuse_frame(depth, a_cols, a_sq, b_rows, G, nx, ny, nz, hit_limit, stamps, st
     ``nbv bench mapping``); four dispatches cost a few microseconds.
     """
     height, width = depth.shape
-    tiles = coarse[coarse_offsets[1]:coarse_offsets[1] + widths[1] * heights[1]]
     valid, negative = _stamp_hits(depth, a_cols, a_sq, b_rows, G, nx, ny, nz, hit_limit, stamps,
-                                  stamp, lookup, tiles)
+                                  stamp, lookup)
     if negative or valid == 0:
         return valid, 0, 0, 0, negative
     hits, changed_h = _apply_hits(log_odds, stamps, stamp, l_hit, l_max)
