@@ -82,11 +82,20 @@ def _targets_recorder(ros_client, arms):
     from nbv_common.qos import TARGET_QOS
     from nbv_mapping.convert import pose_msg_to_matrix
 
+    # The executive sends a target again when a new reader appears (an arm driver that
+    # restarted lost it), and this recorder is one: if the executive counts it only after a
+    # send that already reached it, the target arrives twice. A repeat of the previous target
+    # is not a new one, and without revisits consecutive targets of an arm always differ.
     seen = {arm: [] for arm in arms}
+
+    def record(arm, msg):
+        T = pose_msg_to_matrix(msg.pose)
+        if not (seen[arm] and np.allclose(seen[arm][-1], T, atol=1e-9)):
+            seen[arm].append(T)
+
     for arm in arms:
         ros_client.node.create_subscription(
-            PoseStamped, f'/{arm}/target_pose',
-            lambda m, arm=arm: seen[arm].append(pose_msg_to_matrix(m.pose)), TARGET_QOS)
+            PoseStamped, f'/{arm}/target_pose', lambda m, arm=arm: record(arm, m), TARGET_QOS)
     return seen
 
 
