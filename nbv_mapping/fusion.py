@@ -165,19 +165,14 @@ class DepthIntegrator:
         or a pose that is not a finite rigid transform; the grid is then unchanged.
         """
         depth = check_depth(depth, intrinsics, negative=False)  # the hit pass checks the sign
-        T = np.ascontiguousarray(T_world_cam, dtype=np.float64)
-        if T.shape != (4, 4):
-            raise ValueError(f'T_world_cam must be a finite (4, 4) matrix, got shape {T.shape}')
+        T = _pose_array(T_world_cam)
         nx, ny, nz = grid.size
         if grid.num_voxels >= 2**31 - 1 or max(nx, ny, nz) > self._iota_limit:
             raise ValueError(f'grid of {grid.size} voxels is larger than supported')
         res = grid.resolution
-        # Optical frame -> grid coordinates (G) and world -> optical frame (A), with the checks
-        # of check_pose, in one compiled call.
-        status = frame_transforms(T, grid.origin, res, self._G, self._A)
-        if status:
-            check_pose(T)  # raises with the reason
-            raise AssertionError('unreachable: frame_transforms and check_pose disagree')
+        # The pose's check, optical frame -> grid coordinates (G) and world -> optical frame
+        # (A), in one compiled call.
+        _raise_for_pose(frame_transforms(T, grid.origin, res, self._G, self._A))
         foot = self.footprint * res
         self._prepare_image(intrinsics, foot)
         l_hit, l_max, l_miss, l_min = self._model(grid.sensor_model)
@@ -242,24 +237,27 @@ def check_depth(depth: np.ndarray, intrinsics: CameraIntrinsics, negative: bool 
 
 def check_pose(T_world_cam: np.ndarray) -> np.ndarray:
     """(4, 4) float64 C-contiguous rigid transform, or ValueError."""
+    T = _pose_array(T_world_cam)
+    _raise_for_pose(frame_transforms(T, np.zeros(3), 1.0, np.empty((4, 4), np.float32),
+                                     np.empty((4, 4))))
+    return T
+
+
+def _pose_array(T_world_cam: np.ndarray) -> np.ndarray:
+    """(4, 4) float64 C-contiguous, or ValueError (the rest is frame_transforms' check)."""
     T = np.ascontiguousarray(T_world_cam, dtype=np.float64)
-    if T.shape != (4, 4) or not np.isfinite(T).all():
+    if T.shape != (4, 4):
         raise ValueError(f'T_world_cam must be a finite (4, 4) matrix, got shape {T.shape}')
-    # On Python floats: numpy's small-array calls (np.cross above all) cost far more than the
-    # arithmetic, and this runs once per frame.
-    (r00, r01, r02, _), (r10, r11, r12, _), (r20, r21, r22, _), last = T.tolist()
-    cols = ((r00, r10, r20), (r01, r11, r21), (r02, r12, r22))
-    worst = 0.0
-    for i in range(3):
-        for j in range(3):
-            dot = cols[i][0] * cols[j][0] + cols[i][1] * cols[j][1] + cols[i][2] * cols[j][2]
-            worst = max(worst, abs(dot - (1.0 if i == j else 0.0)))
-    det = (r00 * (r11 * r22 - r21 * r12) - r10 * (r01 * r22 - r21 * r02)
-           + r20 * (r01 * r12 - r11 * r02))
-    if worst > 1e-6 or det < 0 or last != [0.0, 0.0, 0.0, 1.0]:
+    return T
+
+
+def _raise_for_pose(status: int) -> None:
+    """ValueError for a nonzero status of fusion_kernels.frame_transforms."""
+    if status == 1:
+        raise ValueError('T_world_cam must be a finite (4, 4) matrix, got shape (4, 4)')
+    if status:
         raise ValueError('T_world_cam must be a rigid transform (orthonormal rotation, '
                          'last row 0 0 0 1)')
-    return T
 
 
 def _pixel_rays(intrinsics: CameraIntrinsics) -> tuple[np.ndarray, np.ndarray]:
