@@ -59,19 +59,20 @@ def run(args) -> int:
     return 0 if all(t.get('error') is None for t in trials) else 1
 
 
-def _environment(setting: str, namespaces: bool) -> dict[str, str]:
-    from nbv_tools.netns import UDP_SOCKET_BUFFER
-
+def _environment(setting: str, hosts) -> dict[str, str]:
+    """The nodes' environment for one trial: a fresh domain, no user DDS settings; in network
+    namespaces (``hosts``, a netns.Hosts) its DDS settings, with Fast DDS's default UDP
+    transport for the built-in trial."""
     env = dict(os.environ)
     for name in ('FASTRTPS_DEFAULT_PROFILES_FILE', 'FASTDDS_DEFAULT_PROFILES_FILE',
                  'FASTDDS_BUILTIN_TRANSPORTS', 'NBV_DDS_PROFILE'):
         env.pop(name, None)
     env['ROS_DOMAIN_ID'] = str(random.randint(101, 200))
     env['PYTHONUNBUFFERED'] = '1'
-    if namespaces:
-        env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'SUBNET'      # the private bridge's subnet only
-        env['FASTDDS_BUILTIN_TRANSPORTS'] = (
-            'UDPv4' if setting == 'built-in' else f'UDPv4?sockets_size={UDP_SOCKET_BUFFER}')
+    if hosts is not None:
+        env = hosts.env(env)
+        if setting == 'built-in':
+            env['FASTDDS_BUILTIN_TRANSPORTS'] = 'UDPv4'
     else:
         env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
         if setting == 'built-in':
@@ -101,13 +102,13 @@ def _trial_in(work: Path, setting: str, seconds: float, rate: float, namespaces:
                                                'max_fuse_rate': 2.0, 'diagnostics_rate': 2.0}}
     config = work / 'cell.yaml'
     config.write_text(yaml.safe_dump(doc))
-    env = _environment(setting, namespaces)
     hosts = None
     procs: list[subprocess.Popen] = []
     try:
         if namespaces:
             from nbv_tools.netns import Hosts
             hosts = Hosts(['mapping', 'cell'])
+        env = _environment(setting, hosts)
         wrap = (lambda host, argv: hosts.wrap(host, argv)) if hosts else (lambda _h, argv: argv)
         for node, host in (('mapping_node', 'mapping'), ('cell_standin', 'cell')):
             argv = [find_executable(node), '--ros-args', '--params-file', str(config)]
