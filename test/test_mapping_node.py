@@ -60,7 +60,7 @@ class Cell:
         self.capture = node.create_client(Capture, '/nbv/capture')
         self.save = node.create_client(SaveMap, '/nbv/save_map')
         self.reset = node.create_client(Trigger, '/nbv/reset_map')
-        self.streaming: dict[str, bool] = {}
+        self._streaming: dict[str, bool] = {}
         # Held for one pass of the stream: a switch (``stream``) returns only once no frame of
         # an arm switched off can still be stamped.
         self._stream_lock = threading.Lock()
@@ -149,7 +149,7 @@ class Cell:
         # Good frames at ~15 Hz for the arms switched on: a camera on a standing arm.
         while not self._stop.wait(1 / 15):
             with self._stream_lock:
-                for arm, on in list(self.streaming.items()):
+                for arm, on in list(self._streaming.items()):
                     if on:
                         self.frame(arm)
 
@@ -157,7 +157,7 @@ class Cell:
         """Switch the stream of the named arms on or off; no frame of an arm switched off is
         stamped after this returns (a capture requested next must not see one)."""
         with self._stream_lock:
-            self.streaming.update(arms)
+            self._streaming.update(arms)
 
     def close(self) -> None:
         self._stop.set()
