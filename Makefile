@@ -7,7 +7,7 @@ export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
 # Numba caches compiled kernels beside the sources; keep them out of the way of git.
 export NUMBA_CACHE_DIR := $(CURDIR)/.cache/numba
 
-.PHONY: setup test demo bench soak lint clean
+.PHONY: setup test demo bench soak clean
 
 setup:
 	@scripts/setup.sh

@@ -311,6 +311,24 @@ def grid_to_voxelmap(grid: VoxelGrid, frame_id: str, stamp: Time, revision: int 
     return msg
 
 
+def late_voxelmap(incoming: VoxelMap, held: VoxelMap | None) -> bool:
+    """Whether ``incoming`` is an earlier map than ``held`` that arrived after it.
+
+    The mapping node publishes its revisions in order, yet the middleware once handed a test
+    subscriber revision 3 after revisions 5 and 10 (a reliable 2 MB sample whose fragments
+    completed late). A subscriber that kept the last message it heard would then plan on,
+    or report, a map it already had a newer one of. A map lower in revision and not newer in
+    stamp than the one held is such a late delivery: ignore it. A restarted mapping node
+    starts again from revision 0 (or from the revision it restored) with newer stamps, so
+    its maps are taken.
+    """
+    if held is None:
+        return False
+    stamp = (incoming.header.stamp.sec, incoming.header.stamp.nanosec)
+    held_stamp = (held.header.stamp.sec, held.header.stamp.nanosec)
+    return incoming.revision < held.revision and stamp <= held_stamp
+
+
 def voxelmap_to_grid(msg: VoxelMap, copy: bool = True) -> VoxelGrid:
     """VoxelMap -> VoxelGrid, the exact inverse of :func:`grid_to_voxelmap`.
 

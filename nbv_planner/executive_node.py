@@ -66,6 +66,7 @@ class _Latest:
 
     lock: threading.Lock = field(default_factory=threading.Lock)
     map_msg: VoxelMap | None = None
+    late_maps: int = 0      # earlier maps delivered after a newer one, ignored
     reference: np.ndarray | None = None
     candidates: dict[str, np.ndarray] = field(default_factory=dict)
     map_waiters: list[tuple[int, Future]] = field(default_factory=list)
@@ -107,11 +108,23 @@ class ExecutiveNode(Node):
 
     # ---- subscriptions ---------------------------------------------------------------
     def _on_map(self, msg: VoxelMap) -> None:
+        waiting = []
         with self._latest.lock:
-            self._latest.map_msg = msg
-            waiting = [(rev, f) for rev, f in self._latest.map_waiters if msg.revision >= rev]
-            self._latest.map_waiters = [(rev, f) for rev, f in self._latest.map_waiters
-                                        if msg.revision < rev]
+            held = self._latest.map_msg
+            late = convert.late_voxelmap(msg, held)
+            if late:
+                self._latest.late_maps += 1
+                count = self._latest.late_maps
+            else:
+                self._latest.map_msg = msg
+                waiting = [(rev, f) for rev, f in self._latest.map_waiters
+                           if msg.revision >= rev]
+                self._latest.map_waiters = [(rev, f) for rev, f in self._latest.map_waiters
+                                            if msg.revision < rev]
+        if late:
+            self.get_logger().warning(
+                f'ignored map revision {msg.revision}: it arrived after revision '
+                f'{held.revision} ({count} late maps so far)', throttle_duration_sec=5.0)
         for _rev, f in waiting:
             if not f.done():
                 f.set_result(msg)

@@ -86,6 +86,7 @@ class PlannerNode(Node):
         self._lock = threading.Lock()        # map and candidates snapshot
         self._compute = threading.Lock()     # one scoring / search at a time
         self._map_msg: VoxelMap | None = None
+        self._late_maps = 0                  # earlier maps delivered after a newer one
         self._grid = None                    # (revision, VoxelGrid) converted lazily
         self._candidates: dict[str, np.ndarray] = {}
         self._candidates_version = 0
@@ -132,7 +133,17 @@ class PlannerNode(Node):
     # ---- subscriptions -------------------------------------------------------------------
     def _on_map(self, msg: VoxelMap) -> None:
         with self._lock:
-            self._map_msg = msg
+            held = self._map_msg
+            late = convert.late_voxelmap(msg, held)
+            if late:
+                self._late_maps += 1
+                count = self._late_maps
+            else:
+                self._map_msg = msg
+        if late:
+            self.get_logger().warning(
+                f'ignored map revision {msg.revision}: it arrived after revision '
+                f'{held.revision} ({count} late maps so far)', throttle_duration_sec=5.0)
 
     def _excluded(self, request: PlanViews.Request) -> dict[str, list[int]]:
         """arm -> pose indices the request excludes (exclude_arms[i], exclude_poses[i])."""

@@ -72,7 +72,8 @@ def run(args) -> int:
 
     def on_map(msg):
         with lock:
-            latest['map'] = msg
+            if not convert.late_voxelmap(msg, latest['map']):
+                latest['map'] = msg
 
     node.create_subscription(VoxelMap, '/nbv/map', on_map, LATCHED_QOS)
     for arm in cell.arm_names:

@@ -46,17 +46,24 @@ class MapListener:
         from nbv_interfaces.msg import VoxelMap
 
         self.client = RosClient(domain_id)
-        self.received: list[tuple[float, int, int]] = []   # (monotonic s, revision, voxels)
+        # (monotonic s, revision, voxels, publication sequence number)
+        self.received: list[tuple[float, int, int, int]] = []
         self._lock = threading.Lock()
         self.client.node.create_subscription(VoxelMap, '/nbv/map', self._on_map, LATCHED_QOS)
 
-    def _on_map(self, msg) -> None:
+    def _on_map(self, msg, info) -> None:
         with self._lock:
-            self.received.append((time.monotonic(), int(msg.revision), len(msg.log_odds)))
+            self.received.append((time.monotonic(), int(msg.revision), len(msg.log_odds),
+                                  info['publication_sequence_number']))
 
-    def since(self, t0: float) -> list[tuple[float, int, int]]:
+    def since(self, t0: float) -> list[tuple[float, int, int, int]]:
         with self._lock:
             return [r for r in self.received if r[0] >= t0]
+
+    def last_revision(self) -> int | None:
+        """The revision of the map published last among those heard."""
+        with self._lock:
+            return max(self.received, key=lambda e: e[3])[1] if self.received else None
 
 
 class Diagnostics:
@@ -180,8 +187,10 @@ def test_continuous_fusion_of_both_cameras_at_30_hz_and_the_map_to_three_subscri
     rates = []
     for listener in listeners:
         got = listener.since(t0)
-        assert got and all(n == MAP_VOXELS for _, _, n in got)
-        revs = [r for _, r, _ in got]
+        assert got and all(n == MAP_VOXELS for _, _, n, _ in got)
+        # In the order the node published them: the middleware was once seen to deliver an
+        # earlier map late (which the planner and executive ignore, convert.late_voxelmap).
+        revs = [r for _, r, _, _ in sorted(got, key=lambda e: e[3])]
         assert revs == sorted(revs) and len(set(revs)) == len(revs)
         rates.append(_rate(got, t0, t1))
     map_changes = int(v1['revision']) - int(v0['revision'])
@@ -296,7 +305,7 @@ def test_full_size_map_changes_asked_at_10_hz_reach_three_subscribers(
             else:
                 late += 1
         t1 = time.monotonic()
-        wait_for(lambda: all(lst.received[-1][1] == listeners[0].received[-1][1]
+        wait_for(lambda: all(lst.last_revision() == listeners[0].last_revision()
                              for lst in listeners), 10, what='the last revision everywhere')
         time.sleep(0.5)
         got = [lst.since(t0) for lst in listeners]
@@ -305,10 +314,10 @@ def test_full_size_map_changes_asked_at_10_hz_reach_three_subscribers(
             listener.client.close()
     sent_rate = answered / (t1 - t0)
     rates = [_rate(g, t0, t1) for g in got]
-    last_rev = max(r for g in got for _, r, _ in g)
+    last_rev = max(r for g in got for _, r, _, _ in g)
     for g in got:
-        assert all(n == MAP_VOXELS for _, _, n in g)
-        revs = [r for _, r, _ in g]
+        assert all(n == MAP_VOXELS for _, _, n, _ in g)
+        revs = [r for _, r, _, _ in sorted(g, key=lambda e: e[3])]   # as published
         assert revs == sorted(revs) and len(set(revs)) == len(revs)
         assert revs[-1] == last_rev             # nobody is left behind at the end
     for rate in rates:

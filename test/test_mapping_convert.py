@@ -184,3 +184,25 @@ def test_voxelmap_size_mismatch_is_refused():
     with pytest.raises(ConversionError) as e:
         convert.voxelmap_to_grid(msg)
     assert e.value.reason == 'voxelmap'
+
+
+def test_a_late_earlier_map_is_told_from_a_restarted_publisher():
+    g = VoxelGrid(np.zeros(3), (2, 2, 2), 0.1)
+    held = convert.grid_to_voxelmap(g, 'world', Time(sec=20, nanosec=5), revision=10)
+    assert not convert.late_voxelmap(held, None)            # nothing held: take it
+    # An earlier revision with an earlier stamp arrived after revision 10: ignore it.
+    assert convert.late_voxelmap(
+        convert.grid_to_voxelmap(g, 'world', Time(sec=20, nanosec=4), revision=3), held)
+    # The same stamp is no newer either.
+    assert convert.late_voxelmap(
+        convert.grid_to_voxelmap(g, 'world', Time(sec=20, nanosec=5), revision=9), held)
+    # A restarted mapping node: from revision 0 again, with a newer stamp (nanoseconds
+    # count only within the same second).
+    assert not convert.late_voxelmap(
+        convert.grid_to_voxelmap(g, 'world', Time(sec=21, nanosec=0), revision=0), held)
+    assert not convert.late_voxelmap(
+        convert.grid_to_voxelmap(g, 'world', Time(sec=20, nanosec=6), revision=0), held)
+    # A later revision or the same one again (a restored map) is taken whatever its stamp.
+    for revision in (10, 11):
+        assert not convert.late_voxelmap(
+            convert.grid_to_voxelmap(g, 'world', Time(sec=1), revision=revision), held)

@@ -50,7 +50,9 @@ class Cell:
                                       qos_profile_sensor_data),
                 node.create_publisher(PoseStamped, f'/{arm}/camera_pose', POSE_QOS))
         self.lock = threading.Lock()
-        self.maps: list = []
+        self.maps: list = []          # as received
+        self.sequence: list[int] = []  # their publication sequence numbers (DDS)
+        self.newest = None
         self.diag: dict[str, str] = {}
         self.markers = None
         node.create_subscription(VoxelMap, '/nbv/map', self._on_map, LATCHED_QOS)
@@ -68,9 +70,14 @@ class Cell:
         self._thread = threading.Thread(target=self._stream, daemon=True)
         self._thread.start()
 
-    def _on_map(self, msg) -> None:
+    def _on_map(self, msg, info) -> None:
+        from nbv_mapping import convert
         with self.lock:
             self.maps.append(msg)
+            self.sequence.append(info['publication_sequence_number'])
+            # The middleware may hand over an earlier map late; the newest is what counts.
+            if not convert.late_voxelmap(msg, self.newest):
+                self.newest = msg
 
     def _on_diag(self, msg) -> None:
         for status in msg.status:
@@ -84,7 +91,15 @@ class Cell:
 
     def latest_map(self):
         with self.lock:
-            return self.maps[-1] if self.maps else None
+            return self.newest
+
+    def forget(self) -> None:
+        """Drop the maps and diagnostics heard so far (before the node restarts)."""
+        with self.lock:
+            self.maps.clear()
+            self.sequence.clear()
+            self.newest = None
+            self.diag = {}
 
     def count(self, key: str) -> int:
         with self.lock:
@@ -420,9 +435,7 @@ def test_kill_9_after_a_capture_loses_nothing(node_process, ros_client, tmp_path
         before = wait_for(lambda: (lambda m: m if m.revision == r.map_revision else None)(
             cell.latest_map()), 10, what='the captured map')
         node.kill9()
-        with cell.lock:
-            cell.maps.clear()
-            cell.diag = {}
+        cell.forget()
         node_process('mapping_node', params=params)
         after = wait_ready(cell)
         assert after.revision == before.revision == r.map_revision
@@ -508,7 +521,11 @@ def test_continuous_mode_persists_periodically_and_at_shutdown(node_process, ros
                              what='the newest revision published')
         # The map messages came at most max_map_rate (2 Hz), fewer than the changes.
         with cell.lock:
-            revisions = [m.revision for m in cell.maps if m.revision > first]
+            # In the order the node published them (the middleware once delivered an earlier
+            # map late; what the node sent is what is tested here).
+            revisions = [m.revision for _seq, m in sorted(zip(cell.sequence, cell.maps),
+                                                          key=lambda e: e[0])
+                         if m.revision > first]
         assert revisions == sorted(revisions)
         assert len(revisions) <= 2.0 * elapsed + 2 and len(revisions) < published.revision - first
         node.stop()

@@ -219,3 +219,34 @@ def test_bad_forbidden_pair_is_refused_at_start(node_process):
     wait_for(lambda: not node.alive(), 30.0, what='the planner to refuse its parameters')
     assert node.proc.returncode == 2
     assert "unknown arm 'nose'" in node.log()
+
+
+def test_an_earlier_map_arriving_late_is_ignored_and_a_restart_is_taken(node_process,
+                                                                         ros_client):
+    from builtin_interfaces.msg import Time
+
+    from nbv_common.qos import MAP_QOS
+    from nbv_interfaces.msg import VoxelMap
+    from nbv_mapping import convert
+
+    cell = make_cell()
+    planner = start_planner(node_process)
+    client = plan_client(ros_client)
+    pub = ros_client.node.create_publisher(VoxelMap, '/nbv/map', MAP_QOS)
+    now = ros_client.node.get_clock().now().to_msg()
+
+    def send(revision: int, sec: int) -> None:
+        pub.publish(convert.grid_to_voxelmap(scene_grid(cell, revision), cell.world_frame,
+                                             Time(sec=sec, nanosec=now.nanosec)))
+
+    send(9, now.sec)
+    wait_for_revision(ros_client, client, 9)
+    # Revision 4, stamped before revision 9, is what a late delivery of an earlier map looks
+    # like: the planner keeps planning on 9 and says why.
+    send(4, now.sec - 1)
+    wait_for(lambda: 'ignored map revision 4: it arrived after revision 9' in planner.log(),
+             20.0, what='the late map reported')
+    assert ros_client.call(client, request()).map_revision == 9
+    # A restarted mapping node (persistence off) starts from revision 0 with newer stamps.
+    send(0, now.sec + 1)
+    wait_for_revision(ros_client, client, 0)
