@@ -311,22 +311,29 @@ def grid_to_voxelmap(grid: VoxelGrid, frame_id: str, stamp: Time, revision: int 
     return msg
 
 
+# [s] How much older than the held map a late delivery's stamp may be (see late_voxelmap).
+LATE_MAP_WINDOW = 10.0
+
+
 def late_voxelmap(incoming: VoxelMap, held: VoxelMap | None) -> bool:
     """Whether ``incoming`` is an earlier map than ``held`` that arrived after it.
 
     The mapping node publishes its revisions in order, yet the middleware once handed a test
     subscriber revision 3 after revisions 5 and 10 (a reliable 2 MB sample whose fragments
     completed late). A subscriber that kept the last message it heard would then plan on,
-    or report, a map it already had a newer one of. A map lower in revision and not newer in
-    stamp than the one held is such a late delivery: ignore it. A restarted mapping node
-    starts again from revision 0 (or from the revision it restored) with newer stamps, so
-    its maps are taken.
+    or report, a map it already had a newer one of. A map lower in revision and stamped at
+    most ``LATE_MAP_WINDOW`` before the one held is such a late delivery: ignore it.
+
+    Everything else is taken: a restarted mapping node starts again from revision 0 (or from
+    the revision it restored) with newer stamps, and a held map with a stamp far ahead (a
+    publisher with a wrong clock, or a bogus message) is replaced by the next real one
+    instead of shadowing every map after it.
     """
-    if held is None:
+    if held is None or incoming.revision >= held.revision:
         return False
-    stamp = (incoming.header.stamp.sec, incoming.header.stamp.nanosec)
-    held_stamp = (held.header.stamp.sec, held.header.stamp.nanosec)
-    return incoming.revision < held.revision and stamp <= held_stamp
+    behind = ((held.header.stamp.sec - incoming.header.stamp.sec) * 1_000_000_000
+              + held.header.stamp.nanosec - incoming.header.stamp.nanosec)
+    return 0 <= behind <= LATE_MAP_WINDOW * 1e9
 
 
 def voxelmap_to_grid(msg: VoxelMap, copy: bool = True) -> VoxelGrid:

@@ -202,6 +202,12 @@ def test_a_late_earlier_map_is_told_from_a_restarted_publisher():
         convert.grid_to_voxelmap(g, 'world', Time(sec=21, nanosec=0), revision=0), held)
     assert not convert.late_voxelmap(
         convert.grid_to_voxelmap(g, 'world', Time(sec=20, nanosec=6), revision=0), held)
+    # Held with a stamp far ahead (a wrong clock, a bogus message): the next real map is
+    # taken rather than shadowed.
+    assert not convert.late_voxelmap(
+        convert.grid_to_voxelmap(g, 'world', Time(sec=20 - 11), revision=3), held)
+    assert convert.late_voxelmap(
+        convert.grid_to_voxelmap(g, 'world', Time(sec=20 - 10, nanosec=5), revision=3), held)
     # A later revision or the same one again (a restored map) is taken whatever its stamp.
     for revision in (10, 11):
         assert not convert.late_voxelmap(

@@ -250,3 +250,8 @@ def test_an_earlier_map_arriving_late_is_ignored_and_a_restart_is_taken(node_pro
     # A restarted mapping node (persistence off) starts from revision 0 with newer stamps.
     send(0, now.sec + 1)
     wait_for_revision(ros_client, client, 0)
+    # A map stamped far ahead with a huge revision (a wrong clock) does not shadow the next.
+    send(2**63, 2**31 - 1)
+    wait_for_revision(ros_client, client, 2**63)
+    send(5, now.sec + 2)
+    wait_for_revision(ros_client, client, 5)
