@@ -237,13 +237,18 @@ def service_timing(cell, grid, repeats: int) -> dict:
     # goes under the node's own name: a section of the node's name outranks `-p` there.
     # The planner node applies the profile itself; this process's participant needs it too.
     use_cell_profile()
-    own = Path(tempfile.mkdtemp(prefix='nbv-bench-')) / 'planner.yaml'
+    scratch = Path(tempfile.mkdtemp(prefix='nbv-bench-'))   # removed when the round ends
+    own = scratch / 'planner.yaml'
     own.write_text('planner_node:\n  ros__parameters:\n    candidate_source: config\n')
     argv = [find_executable('planner_node'), '--ros-args', '--params-file',
             str(default_config_path()), '--params-file', str(own)]
-    proc = subprocess.Popen(argv, env=env, stdout=subprocess.DEVNULL,
-                            stderr=subprocess.DEVNULL, stdin=subprocess.DEVNULL,
-                            start_new_session=True)
+    try:
+        proc = subprocess.Popen(argv, env=env, stdout=subprocess.DEVNULL,
+                                stderr=subprocess.DEVNULL, stdin=subprocess.DEVNULL,
+                                start_new_session=True)
+    except OSError:
+        shutil.rmtree(scratch, ignore_errors=True)
+        raise
     from rclpy.executors import SingleThreadedExecutor
 
     context = rclpy.Context()
@@ -298,6 +303,7 @@ def service_timing(cell, grid, repeats: int) -> dict:
         except subprocess.TimeoutExpired:
             proc.kill()
             proc.wait(timeout=5)
+        shutil.rmtree(scratch, ignore_errors=True)
         shutil.rmtree(own.parent, ignore_errors=True)
 
 

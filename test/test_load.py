@@ -7,6 +7,7 @@ printed (run pytest with -s to see them) and collected in docs/reliability.md.
 """
 from __future__ import annotations
 
+import math
 import os
 import threading
 import time
@@ -76,6 +77,7 @@ class Diagnostics:
         from nbv_common.qos import SENSOR_QOS
 
         self.values: dict[str, str] = {}
+        self.updated = -math.inf          # monotonic time of the last values [s]
         self.sent = {arm: 0 for arm in arms}
         self._lock = threading.Lock()
         ros_client.node.create_subscription(DiagnosticArray, '/diagnostics', self._on_diag, 10)
@@ -89,6 +91,7 @@ class Diagnostics:
             if status.name.startswith('mapping_node'):
                 with self._lock:
                     self.values = {kv.key: kv.value for kv in status.values}
+                    self.updated = time.monotonic()
 
     def _count(self, arm: str) -> None:
         with self._lock:
@@ -134,8 +137,8 @@ def test_continuous_fusion_of_both_cameras_at_30_hz_and_the_map_to_three_subscri
         t1 = time.monotonic()
         cpu = {k: round(100 * (sum(p.cpu_times()[:2]) - cpu0[k]) / (t1 - t0))
                for k, p in procs.items()}
-        # Let the last diagnostics (1 Hz) arrive, then read the totals of the window.
-        time.sleep(1.2)
+        # The first diagnostics (1 Hz) sent after the window close it: read its totals.
+        wait_for(lambda: diag.updated > t1, 10, what='diagnostics after the window')
         v1, sent1 = diag.snapshot()
     finally:
         for listener in listeners:
@@ -307,7 +310,6 @@ def test_full_size_map_changes_asked_at_10_hz_reach_three_subscribers(
         t1 = time.monotonic()
         wait_for(lambda: all(lst.last_revision() == listeners[0].last_revision()
                              for lst in listeners), 10, what='the last revision everywhere')
-        time.sleep(0.5)
         got = [lst.since(t0) for lst in listeners]
     finally:
         for listener in listeners:
