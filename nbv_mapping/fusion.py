@@ -7,7 +7,8 @@ that range only. Casting 400,000 rays of ~100 voxels each costs hundreds of mill
 this module computes the same two sets differently (the method was chosen by the agreement and
 speed figures of ``nbv bench mapping``):
 
-1. *Hits* (exact): each return within ``max_range`` is back-projected and its voxel hit.
+1. *Hits* (exact): each return within ``max_range`` is back-projected and its voxel hit; the
+   no-return ends of each pixel row are skipped in blocks of 16 pixels.
 2. *Misses* (projective): each voxel centre is projected into the image. A voxel is crossed by
    some ray in front of its return when a return somewhere in the voxel's footprint (the image
    of the voxel at its depth) lies behind the voxel's centre. The deepest return of the

@@ -17,6 +17,9 @@ _F32 = np.float32
 _MISS_MATH = {'arcp', 'contract', 'afn', 'nsz'}
 # The miss pass computes its runs in whole blocks of this many voxels (see _apply_misses).
 _PAD = 16
+# The hit pass skips the ends of a row without a finite non-zero depth in blocks of this many
+# pixels (a whole number of vectors).
+_SPAN_BLOCK = 16
 
 
 @njit(cache=True, error_model='numpy')
@@ -78,6 +81,47 @@ def frame_transforms(T, origin, res, G, A):
     return 0
 
 
+@njit(cache=True, inline='always', error_model='numpy')
+def _block_has_depth(bits, b):
+    """Whether block b (_SPAN_BLOCK pixels) of a row of float32 depths, as their bits, holds
+    a finite depth other than 0 (a return, or a negative depth to count).
+
+    On the bits: x = |d| - 1 as uint32 lies below 0x7F7FFFFF exactly when 0 < |d| < inf
+    (0 wraps to the top, inf and NaN lie above): an unsigned min over the block, which
+    compiles to vector code (a float reduction would not)."""
+    one, mask = np.uint32(1), np.uint32(0x7FFFFFFF)
+    low = np.uint32(0xFFFFFFFF)
+    start = b * _SPAN_BLOCK
+    for i in range(_SPAN_BLOCK):
+        x = (bits[start + i] & mask) - one
+        low = x if x < low else low
+    return low < np.uint32(0x7F7FFFFF)
+
+
+@njit(cache=True, inline='always', error_model='numpy')
+def _row_span(bits, blocks):
+    """(lo, hi): the pixels of a row from the first to the last block holding a finite,
+    non-zero depth (the pixels past the last whole block always count); lo == hi for none."""
+    width = bits.size
+    tail = blocks * _SPAN_BLOCK
+    lo = tail
+    for b in range(blocks):
+        if _block_has_depth(bits, b):
+            lo = b * _SPAN_BLOCK
+            break
+    if tail < width:
+        return lo, width
+    hi = lo
+    for k in range(blocks):
+        b = blocks - 1 - k
+        if b * _SPAN_BLOCK < lo:
+            break
+        if _block_has_depth(bits, b):
+            hi = (b + 1) * _SPAN_BLOCK
+            break
+    return lo, hi
+
+
 @njit(cache=True, error_model='numpy', fastmath={'nsz', 'contract'})
 def _stamp_hits(depth, a_cols, a_sq, b_rows, T, nx, ny, nz, limit, stamps, stamp, returns):
     """Stamp the voxel holding each return within range and copy the returns into ``returns``
@@ -89,6 +133,12 @@ def _stamp_hits(depth, a_cols, a_sq, b_rows, T, nx, ny, nz, limit, stamps, stamp
     is computed branch-free (vector code), then stamped unconditionally (no load, no branch:
     a voxel holding many returns is simply stamped many times); pixels without a hit point at
     the spare last slot of ``stamps``. ``_apply_hits`` finds the stamped voxels afterwards.
+
+    Only a row's span from its first to its last block of pixels with a finite, non-zero depth
+    is computed (``_row_span``, a vector scan at a fraction of the cost): the no-return ends
+    of the rows were 25 to 36 % of the pixels of the bench's D435-like frames, and the pass
+    took 0.85 instead of 1.0 ms per frame. A frame with returns everywhere costs the same as
+    before.
     """
     height, width = depth.shape
     dummy = _F32(nx * ny * nz)
@@ -103,6 +153,8 @@ def _stamp_hits(depth, a_cols, a_sq, b_rows, T, nx, ny, nz, limit, stamps, stamp
     valid_cols = np.zeros(width, dtype=np.float32)
     negative_cols = np.zeros(width, dtype=np.float32)
     flat_depth = depth.reshape(-1)
+    bits = flat_depth.view(np.uint32)
+    blocks = width // _SPAN_BLOCK
     for v in range(height):
         b = b_rows[v]
         g0, g1, g2 = t01 * b + t02, t11 * b + t12, t21 * b + t22
@@ -110,23 +162,29 @@ def _stamp_hits(depth, a_cols, a_sq, b_rows, T, nx, ny, nz, limit, stamps, stamp
         base = v * width
         row = flat_depth[base:base + width]
         out = returns[base:base + width]
-        for u in range(width):
-            d = row[u]
+        lo, hi = _row_span(bits[base:base + width], blocks)
+        out[:lo] = zero
+        out[hi:] = zero
+        # Slices indexed from 0: the loop compiles to vector code (see the module docstring).
+        span, span_out, span_a, span_sq = row[lo:hi], out[lo:hi], a_cols[lo:hi], a_sq[lo:hi]
+        span_valid, span_negative = valid_cols[lo:hi], negative_cols[lo:hi]
+        for u in range(hi - lo):
+            d = span[u]
             returned = (d > zero) & (d < inf)  # 0, NaN, -inf, +inf: no return
-            valid_cols[u] += one if returned else zero
-            negative_cols[u] += one if (d < zero) & (d > -inf) else zero
-            out[u] = d if returned else zero
-            a = a_cols[u]
+            span_valid[u] += one if returned else zero
+            span_negative[u] += one if (d < zero) & (d > -inf) else zero
+            span_out[u] = d if returned else zero
+            a = span_a[u]
             f0 = t03 + d * (t00 * a + g0)
             f1 = t13 + d * (t10 * a + g1)
             f2 = t23 + d * (t20 * a + g2)
             # |ray (a, b, 1)|^2 = a^2 + b^2 + 1: the range test needs no rotation.
-            ok = (returned & (d * d * (a_sq[u] + bb1) <= limit) & (f0 >= zero) & (f1 >= zero)
-                  & (f2 >= zero) & (f0 < nxf) & (f1 < nyf) & (f2 < nzf))
+            ok = (returned & (d * d * (span_sq[u] + bb1) <= limit) & (f0 >= zero)
+                  & (f1 >= zero) & (f2 >= zero) & (f0 < nxf) & (f1 < nyf) & (f2 < nzf))
             # The flat index in float32 (exact below 2^24 voxels): AVX2 has no int64 multiply.
             flat = np.floor(f0) + nxf * np.floor(f1) + nxyf * np.floor(f2)
             slots[u] = np.int32(flat if ok else dummy)
-        for u in range(width):
+        for u in range(hi - lo):
             stamps[slots[u]] = stamp
     valid = 0
     negative = 0

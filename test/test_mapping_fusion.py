@@ -173,6 +173,39 @@ def test_each_return_voxel_gets_one_hit_and_nothing_else_a_hit():
     assert stats.misses == np.count_nonzero(grid.flat == MISS) > 0
 
 
+@pytest.mark.parametrize('width', [160, 157])   # a whole number of skip blocks, and not
+def test_rows_with_no_return_ends_are_skipped_exactly(width):
+    # The hit pass skips the ends of a row without a finite non-zero depth in blocks: every
+    # return it keeps, whatever ends a row has (0, NaN, +-inf), a return in a row's first or
+    # last pixel, a narrow row tail, and a negative depth alone in a blank end is still seen.
+    T = ring_poses()[1]
+    camera = CameraIntrinsics.from_fov(width, 120, 87.0, 58.0)
+    depth = render_boxes(camera, T)
+    fillers = (0.0, np.nan, np.inf, -np.inf)
+    for v in range(depth.shape[0]):
+        depth[v, :(7 * v) % 60] = fillers[v % 4]
+        depth[v, width - (5 * v) % 50:] = fillers[(v + 1) % 4]
+    depth[10, 0] = depth[11, -1] = 0.8     # lone returns at the very ends
+    depth[12, :] = 0.0
+    depth[12, 70] = 0.8                    # one return in a blank row
+    grid = box_grid()
+    stats = integrate_depth(grid, depth, camera, T)
+    assert stats.valid_pixels == np.count_nonzero((depth > 0) & (depth < np.inf))
+    idx = grid.world_to_index(depth_to_points(depth, camera, T))
+    idx = idx[grid.contains_index(idx)]
+    holding = set(grid.flat_index(idx).tolist())
+    hit = set(np.flatnonzero(grid.flat == HIT).tolist())
+    assert len(hit ^ holding) <= max(2, len(holding) // 500)
+    for v, u in ((13, 0), (14, width - 1), (15, width // 2)):
+        bad = depth.copy()
+        bad[v, :] = np.nan
+        bad[v, u] = -0.3
+        fresh = box_grid()
+        with pytest.raises(ValueError, match='negative'):
+            integrate_depth(fresh, bad, camera, T)
+        assert fresh.equals(box_grid())
+
+
 def test_one_integrator_serves_grids_and_images_of_any_size():
     integrator = DepthIntegrator()
     big = box_grid()
