@@ -50,8 +50,8 @@ class Cell:
                                       qos_profile_sensor_data),
                 node.create_publisher(PoseStamped, f'/{arm}/camera_pose', POSE_QOS))
         self.lock = threading.Lock()
-        self.maps: list = []          # as received
-        self.sequence: list[int] = []  # their publication sequence numbers (DDS)
+        # (publication sequence number, map) as received; the number is the middleware's.
+        self.maps: list[tuple[int, object]] = []
         self.newest = None
         self.diag: dict[str, str] = {}
         self.markers = None
@@ -71,10 +71,9 @@ class Cell:
         self._thread.start()
 
     def _on_map(self, msg, info) -> None:
-        from nbv_mapping import convert
+        from nbv_mapping import convert    # after the rclpy check, as the file's other imports
         with self.lock:
-            self.maps.append(msg)
-            self.sequence.append(info['publication_sequence_number'])
+            self.maps.append((info['publication_sequence_number'], msg))
             # The middleware may hand over an earlier map late; the newest is what counts.
             if not convert.late_voxelmap(msg, self.newest):
                 self.newest = msg
@@ -97,7 +96,6 @@ class Cell:
         """Drop the maps and diagnostics heard so far (before the node restarts)."""
         with self.lock:
             self.maps.clear()
-            self.sequence.clear()
             self.newest = None
             self.diag = {}
 
@@ -523,8 +521,7 @@ def test_continuous_mode_persists_periodically_and_at_shutdown(node_process, ros
         with cell.lock:
             # In the order the node published them (the middleware once delivered an earlier
             # map late; what the node sent is what is tested here).
-            revisions = [m.revision for _seq, m in sorted(zip(cell.sequence, cell.maps),
-                                                          key=lambda e: e[0])
+            revisions = [m.revision for _seq, m in sorted(cell.maps, key=lambda e: e[0])
                          if m.revision > first]
         assert revisions == sorted(revisions)
         assert len(revisions) <= 2.0 * elapsed + 2 and len(revisions) < published.revision - first
