@@ -2,7 +2,6 @@
 from pathlib import Path
 import signal
 import threading
-import time
 
 import numpy as np
 import pytest
@@ -17,7 +16,13 @@ REALBAGS = Path(__file__).resolve().parent.parent.parent / 'shared' / 'realbags'
 
 
 class Counter:
-    """Raw subscriptions on topics; arrival times (monotonic) per topic."""
+    """Raw subscriptions on topics; per topic the messages and the times the replayer wrote
+    them (the middleware's source timestamps [s]).
+
+    The pacing is the replayer's: its write times measure it, where arrival times in this
+    process also hold this process's scheduling (on a loaded CI machine its executor once
+    took a burst of messages back to back: a median gap of 0.5 ms for 12.5 ms sent).
+    """
 
     def __init__(self, client, topics: dict[str, str]) -> None:
         from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -25,7 +30,7 @@ class Counter:
         qos = QoSProfile(depth=10000, history=HistoryPolicy.KEEP_LAST,
                          reliability=ReliabilityPolicy.RELIABLE)
         self.lock = threading.Lock()
-        self.arrivals: dict[str, list[float]] = {t: [] for t in topics}
+        self.sent: dict[str, list[float]] = {t: [] for t in topics}
         self.data: dict[str, list[bytes]] = {t: [] for t in topics}
         self.subs = []
         for topic, msgtype in topics.items():
@@ -33,17 +38,17 @@ class Counter:
             if cls is None:
                 continue
             self.subs.append(client.node.create_subscription(
-                cls, topic, lambda data, t=topic: self._got(t, data), qos, raw=True))
+                cls, topic, lambda data, info, t=topic: self._got(t, data, info), qos,
+                raw=True))
 
-    def _got(self, topic: str, data: bytes) -> None:
-        now = time.monotonic()
+    def _got(self, topic: str, data: bytes, info) -> None:
         with self.lock:
-            self.arrivals[topic].append(now)
+            self.sent[topic].append(info['source_timestamp'] * 1e-9)
             self.data[topic].append(data)
 
     def count(self, topic: str) -> int:
         with self.lock:
-            return len(self.arrivals[topic])
+            return len(self.data[topic])
 
 
 def _replay(node_process, bag, *args, name='replay'):
@@ -136,12 +141,12 @@ def test_replay_keeps_real_time_for_a_30_hz_stream(tmp_path, node_process, ros_c
     proc = _replay(node_process, bag)
     assert proc.proc.wait(timeout=60) == 0, proc.log()
     wait_for(lambda: counter.count('/stream') == 60, 10, what='60 messages')
-    arrivals = np.array(counter.arrivals['/stream'])
+    sent = np.array(counter.sent['/stream'])
     stamps = np.array([s for s, _ in msgs]) * 1e-9
     span = stamps[-1] - stamps[0]
-    error = abs((arrivals[-1] - arrivals[0]) - span) / span
-    assert error < 0.05, f'played {arrivals[-1] - arrivals[0]:.3f} s of a {span:.3f} s stream'
-    lag = (arrivals - arrivals[0]) - (stamps - stamps[0])
+    error = abs((sent[-1] - sent[0]) - span) / span
+    assert error < 0.05, f'played {sent[-1] - sent[0]:.3f} s of a {span:.3f} s stream'
+    lag = (sent - sent[0]) - (stamps - stamps[0])
     assert np.median(np.abs(lag)) < 0.05 * span
 
 
@@ -153,15 +158,15 @@ def test_replay_rate_offset_and_topic_filter(tmp_path, node_process, ros_client)
     assert proc.proc.wait(timeout=60) == 0, proc.log()
     expected = sum(1 for s, _ in b if s >= b[0][0] + 500_000_000)
     wait_for(lambda: counter.count('/b') == expected, 10, what=f'{expected} on /b')
-    arrivals = np.asarray(counter.arrivals['/b'])
+    sent = np.asarray(counter.sent['/b'])
     played = [s for s, _ in b if s >= b[0][0] + 500_000_000]
     span = (played[-1] - played[0]) * 1e-9 / 2     # rate 2: half the time
     # Paced, not faster than asked: the whole span at least (minus scheduling jitter), and the
     # typical gap half the recorded one. A single late wake-up of a loaded machine stretches
     # the span (seen: 0.54 s for 0.24 s in CI), so the span is bounded loosely above.
-    assert span * 0.9 - 0.02 <= arrivals[-1] - arrivals[0] <= span + 1.0
+    assert span * 0.9 - 0.02 <= sent[-1] - sent[0] <= span + 1.0
     recorded_gap = np.median(np.diff(played)) * 1e-9
-    assert np.median(np.diff(arrivals)) == pytest.approx(recorded_gap / 2, rel=0.25)
+    assert np.median(np.diff(sent)) == pytest.approx(recorded_gap / 2, rel=0.25)
     assert counter.count('/a') == 0
 
 
