@@ -307,8 +307,14 @@ def _bounded(x):
 
 @njit(cache=True, inline='always', error_model='numpy')
 def _clip_ball(px, py, pz, sx, sy, sz, limit, lo, hi):
-    """Narrow [lo, hi) to the i with |p + i s|^2 <= limit (a line meets a ball in a segment)."""
+    """Narrow [lo, hi) (not empty) to the i with |p + i s|^2 <= limit (a line meets a ball in
+    a segment)."""
     if limit == np.inf:
+        return lo, hi
+    # Both ends within the ball: the whole segment is (a ball is convex), no square root.
+    ex, ey, ez = px + (hi - 1) * sx, py + (hi - 1) * sy, pz + (hi - 1) * sz
+    bx, by, bz = px + lo * sx, py + lo * sy, pz + lo * sz
+    if (bx * bx + by * by + bz * bz <= limit) & (ex * ex + ey * ey + ez * ez <= limit):
         return lo, hi
     qa = sx * sx + sy * sy + sz * sz
     qb = 2.0 * (px * sx + py * sy + pz * sz)
@@ -375,8 +381,9 @@ def _apply_misses(log_odds, lookup, levels, iota, width, height, fx, fy, cx, cy,
     cu, cv = cx + 0.5, cy + 0.5
     eu, ev = fx * foot, fy * foot
     # float32 copies of everything the vector loop touches (a float64 operand would promote).
-    fx32, fy32, cu32, cv32 = _F32(fx), _F32(fy), _F32(cu), _F32(cv)
-    sx32, sy32, sz32 = _F32(sx), _F32(sy), _F32(sz)
+    sz32 = _F32(sz)
+    # Per voxel step along a row of the projection's numerators fx x + cu z and fy y + cv z.
+    du, dv = fx * sx + cu * sz, fy * sy + cv * sz
     margin32 = _F32(margin)
     wmax, hmax = _F32(width - 1), _F32(height - 1)
     zero, one = _F32(0.0), _F32(1.0)
@@ -464,7 +471,15 @@ def _apply_misses(log_odds, lookup, levels, iota, width, height, fx, fy, cx, cy,
                 elif sz < 0.0 and k < top:  # z shrinks: the level rises at levels[k + 1, 3]
                     end = min(hi, max(j + 1, math.ceil(_bounded((levels[k + 1, 3] - pz) / sz))))
                 o, w, scale = levels[k, 0], levels[k, 1], levels[k, 2]
-                x0, y0, z0 = _F32(px + j * sx), _F32(py + j * sy), _F32(pz + j * sz)
+                # The voxel's pixel coordinates times the level's scale are (U / z, V / z), with
+                # z, U and V linear in the voxel index: three products per voxel fewer than
+                # projecting its camera coordinates.
+                z0 = pz + j * sz
+                u0 = scale * (fx * (px + j * sx) + cu * z0)
+                v0 = scale * (fy * (py + j * sy) + cv * z0)
+                z0_32, u0_32, v0_32 = _F32(z0), _F32(u0), _F32(v0)
+                du32, dv32 = _F32(scale * du), _F32(scale * dv)
+                umax, vmax = wmax * scale, hmax * scale
                 run_index = index[j - lo:]
                 run_need = need[j - lo:]
                 # Rounded up to whole vectors (16 lanes): runs are short, and a scalar
@@ -472,14 +487,12 @@ def _apply_misses(log_odds, lookup, levels, iota, width, height, fx, fy, cx, cy,
                 # the run (overwritten by the next run, or past the row's end) and are never read.
                 for i in range((end - j + _PAD - 1) & -_PAD):
                     t = iota[i]
-                    x = x0 + t * sx32
-                    y = y0 + t * sy32
-                    zz = z0 + t * sz32
+                    zz = z0_32 + t * sz32
                     inv_z = one / zz
-                    uf = min(max(fx32 * x * inv_z + cu32, zero), wmax)
-                    vf = min(max(fy32 * y * inv_z + cv32, zero), hmax)
+                    uf = min(max((u0_32 + t * du32) * inv_z, zero), umax)
+                    vf = min(max((v0_32 + t * dv32) * inv_z, zero), vmax)
                     # Exact in float32: every index is an integer below 2^24.
-                    run_index[i] = np.int32(o + np.floor(vf * scale) * w + np.floor(uf * scale))
+                    run_index[i] = np.int32(o + np.floor(vf) * w + np.floor(uf))
                     run_need[i] = zz + margin32
                 j = end
             # The misses of the row's seen run (a voxel holding a return had its hit already
