@@ -122,6 +122,43 @@ def _row_span(bits, blocks):
     return lo, hi
 
 
+def _span_hits_kernel(check_range: bool):
+    """The branch-free part of ``_stamp_hits`` for one row's span of n pixels (all slices
+    from the span's first pixel): copy the returns, count them and the negative depths per
+    column, and put each pixel's voxel slot (or the spare slot) in ``slots``; with or without
+    the range test (a constant of each compiled copy: the copy without it has none of its
+    arithmetic, about 0.02 ms of a bench frame's 0.85)."""
+    @njit(cache=True, inline='always', error_model='numpy', fastmath={'nsz', 'contract'})
+    def span_hits(span, span_out, span_a, span_sq, span_valid, span_negative, slots, n, t00,
+                  t03, t10, t13, t20, t23, g0, g1, g2, bb1, limit, nxf, nyf, nzf, dummy):
+        zero, one, inf = _F32(0.0), _F32(1.0), _F32(np.inf)
+        nxyf = nxf * nyf
+        for u in range(n):
+            d = span[u]
+            returned = (d > zero) & (d < inf)  # 0, NaN, -inf, +inf: no return
+            span_valid[u] += one if returned else zero
+            span_negative[u] += one if (d < zero) & (d > -inf) else zero
+            span_out[u] = d if returned else zero
+            a = span_a[u]
+            f0 = t03 + d * (t00 * a + g0)
+            f1 = t13 + d * (t10 * a + g1)
+            f2 = t23 + d * (t20 * a + g2)
+            ok = (returned & (f0 >= zero) & (f1 >= zero) & (f2 >= zero) & (f0 < nxf)
+                  & (f1 < nyf) & (f2 < nzf))
+            if check_range:
+                # |ray (a, b, 1)|^2 = a^2 + b^2 + 1: the range test needs no rotation.
+                ok = ok & (d * d * (span_sq[u] + bb1) <= limit)
+            # The flat index in float32 (exact below 2^24 voxels): AVX2 has no int64
+            # multiply.
+            flat = np.floor(f0) + nxf * np.floor(f1) + nxyf * np.floor(f2)
+            slots[u] = np.int32(flat if ok else dummy)
+    return span_hits
+
+
+_span_hits_ranged = _span_hits_kernel(True)
+_span_hits_in_range = _span_hits_kernel(False)
+
+
 @njit(cache=True, error_model='numpy', fastmath={'nsz', 'contract'})
 def _stamp_hits(depth, a_cols, a_sq, b_rows, T, nx, ny, nz, limit, stamps, stamp, returns):
     """Stamp the voxel holding each return within range and copy the returns into ``returns``
@@ -138,12 +175,13 @@ def _stamp_hits(depth, a_cols, a_sq, b_rows, T, nx, ny, nz, limit, stamps, stamp
     is computed (``_row_span``, a vector scan at a fraction of the cost): the no-return ends
     of the rows were 25 to 36 % of the pixels of the bench's D435-like frames, and the pass
     took 0.85 instead of 1.0 ms per frame. A frame with returns everywhere costs the same as
-    before.
+    before. When the whole grid lies within max range, a copy of the row loop without the
+    range test runs (no return in the grid can fail it).
     """
     height, width = depth.shape
     dummy = _F32(nx * ny * nz)
-    zero, one, inf = _F32(0.0), _F32(1.0), _F32(np.inf)
-    nxf, nyf, nzf, nxyf = _F32(nx), _F32(ny), _F32(nz), _F32(nx * ny)
+    zero, one = _F32(0.0), _F32(1.0)
+    nxf, nyf, nzf = _F32(nx), _F32(ny), _F32(nz)
     t00, t01, t02, t03 = T[0, 0], T[0, 1], T[0, 2], T[0, 3]
     t10, t11, t12, t13 = T[1, 0], T[1, 1], T[1, 2], T[1, 3]
     t20, t21, t22, t23 = T[2, 0], T[2, 1], T[2, 2], T[2, 3]
@@ -155,6 +193,16 @@ def _stamp_hits(depth, a_cols, a_sq, b_rows, T, nx, ny, nz, limit, stamps, stamp
     flat_depth = depth.reshape(-1)
     bits = flat_depth.view(np.uint32)
     blocks = width // _SPAN_BLOCK
+    # The range test is left out when the whole grid lies within max range (a box lies in a
+    # ball when its eight corners do; the slack keeps the test where float32 rounding of a
+    # return's distance could matter).
+    res2 = 1.0 / (float(t00) * t00 + float(t10) * t10 + float(t20) * t20)
+    far = 0.0
+    for cx in (0.0, float(nx)):
+        for cy in (0.0, float(ny)):
+            for cz in (0.0, float(nz)):
+                far = max(far, ((cx - t03) ** 2 + (cy - t13) ** 2 + (cz - t23) ** 2) * res2)
+    check_range = far > limit * (1.0 - 1e-5)
     for v in range(height):
         b = b_rows[v]
         g0, g1, g2 = t01 * b + t02, t11 * b + t12, t21 * b + t22
@@ -168,22 +216,14 @@ def _stamp_hits(depth, a_cols, a_sq, b_rows, T, nx, ny, nz, limit, stamps, stamp
         # Slices indexed from 0: the loop compiles to vector code (see the module docstring).
         span, span_out, span_a, span_sq = row[lo:hi], out[lo:hi], a_cols[lo:hi], a_sq[lo:hi]
         span_valid, span_negative = valid_cols[lo:hi], negative_cols[lo:hi]
-        for u in range(hi - lo):
-            d = span[u]
-            returned = (d > zero) & (d < inf)  # 0, NaN, -inf, +inf: no return
-            span_valid[u] += one if returned else zero
-            span_negative[u] += one if (d < zero) & (d > -inf) else zero
-            span_out[u] = d if returned else zero
-            a = span_a[u]
-            f0 = t03 + d * (t00 * a + g0)
-            f1 = t13 + d * (t10 * a + g1)
-            f2 = t23 + d * (t20 * a + g2)
-            # |ray (a, b, 1)|^2 = a^2 + b^2 + 1: the range test needs no rotation.
-            ok = (returned & (d * d * (span_sq[u] + bb1) <= limit) & (f0 >= zero)
-                  & (f1 >= zero) & (f2 >= zero) & (f0 < nxf) & (f1 < nyf) & (f2 < nzf))
-            # The flat index in float32 (exact below 2^24 voxels): AVX2 has no int64 multiply.
-            flat = np.floor(f0) + nxf * np.floor(f1) + nxyf * np.floor(f2)
-            slots[u] = np.int32(flat if ok else dummy)
+        if check_range:
+            _span_hits_ranged(span, span_out, span_a, span_sq, span_valid, span_negative, slots,
+                              hi - lo, t00, t03, t10, t13, t20, t23, g0, g1, g2, bb1, limit,
+                              nxf, nyf, nzf, dummy)
+        else:
+            _span_hits_in_range(span, span_out, span_a, span_sq, span_valid, span_negative,
+                                slots, hi - lo, t00, t03, t10, t13, t20, t23, g0, g1, g2, bb1,
+                                limit, nxf, nyf, nzf, dummy)
         for u in range(hi - lo):
             stamps[slots[u]] = stamp
     valid = 0
@@ -415,6 +455,17 @@ def _apply_misses(log_odds, lookup, levels, iota, width, height, fx, fy, cx, cy,
             for i in range(4):
                 planes[count, i] = row[i]
             count += 1
+    # A grid wholly within max range (its eight corners are) needs no ball clipping.
+    far = 0.0
+    for cx in (origin[0], origin[0] + nx * res):
+        for cy in (origin[1], origin[1] + ny * res):
+            for cz in (origin[2], origin[2] + nz * res):
+                ox = A[0, 0] * cx + A[0, 1] * cy + A[0, 2] * cz + A[0, 3]
+                oy = A[1, 0] * cx + A[1, 1] * cy + A[1, 2] * cz + A[1, 3]
+                oz = A[2, 0] * cx + A[2, 1] * cy + A[2, 2] * cz + A[2, 3]
+                far = max(far, ox * ox + oy * oy + oz * oz)
+    if far < limit * (1.0 - 1e-9):
+        limit = np.inf
     index = np.zeros(nx + _PAD, dtype=np.uint32)
     need = np.zeros(nx + _PAD, dtype=np.float32)
     row_lo = np.zeros(ny)

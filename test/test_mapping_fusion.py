@@ -56,6 +56,31 @@ def test_beyond_max_range_clears_without_a_hit():
     assert stats.hits == 0
 
 
+def test_a_grid_within_max_range_is_fused_as_with_the_range_test():
+    # With the whole grid within max range the hit pass leaves its range test out; with the
+    # range just short of the grid's farthest corner it keeps it. Every return in the grid
+    # lies nearer than both ranges, so the two must give the same map (up to voxels near the
+    # far corner, which only one range reaches).
+    T = ring_poses()[2]
+    depth = render_boxes(SMALL_CAMERA, T)
+    grid = box_grid()
+    eye = T[:3, 3]
+    corners = np.array([[x, y, z] for x in (-0.2, 0.2) for y in (-0.2, 0.2) for z in (0.0, 0.2)])
+    far = np.linalg.norm(corners - eye, axis=1).max()
+    points = depth_to_points(depth, SMALL_CAMERA, T)
+    inside = np.all((points >= [-0.2, -0.2, 0.0]) & (points < [0.2, 0.2, 0.2]), axis=1)
+    assert np.linalg.norm(points[inside] - eye, axis=1).max() < far - 0.05
+    maps = []
+    for max_range in (far + 0.01, far - 0.01):
+        grid = box_grid()
+        stats = DepthIntegrator(max_range).integrate(grid, depth, SMALL_CAMERA, T)
+        maps.append((grid.flat.copy(), stats.hits))
+    assert maps[0][1] == maps[1][1] > 100
+    centres = grid.origin + (np.indices(grid.size[::-1]).reshape(3, -1)[::-1].T + 0.5) * 0.01
+    near = np.linalg.norm(centres - eye, axis=1) < far - 0.02
+    np.testing.assert_array_equal(maps[0][0][near], maps[1][0][near])
+
+
 def test_clamping_and_revision_count_only_changes():
     grid = column()
     integrator = DepthIntegrator()
