@@ -159,11 +159,31 @@ _span_hits_ranged = _span_hits_kernel(True)
 _span_hits_in_range = _span_hits_kernel(False)
 
 
+@njit(cache=True, error_model='numpy')
+def _grid_within_range(A, origin, res, nx, ny, nz, limit):
+    """Whether the whole grid lies within max range (``limit``: its square, [m^2]) of the
+    camera, world -> optical frame ``A``: a box lies in a ball when its eight corners do. Then
+    no voxel and no return in the grid can fail a range test, and the passes leave theirs out
+    (every bench frame: farthest corner 1.19 to 1.42 m, range 1.5 m). The slack keeps the
+    tests where float32 rounding of a distance could matter."""
+    far = 0.0
+    for cx in (origin[0], origin[0] + nx * res):
+        for cy in (origin[1], origin[1] + ny * res):
+            for cz in (origin[2], origin[2] + nz * res):
+                ox = A[0, 0] * cx + A[0, 1] * cy + A[0, 2] * cz + A[0, 3]
+                oy = A[1, 0] * cx + A[1, 1] * cy + A[1, 2] * cz + A[1, 3]
+                oz = A[2, 0] * cx + A[2, 1] * cy + A[2, 2] * cz + A[2, 3]
+                far = max(far, ox * ox + oy * oy + oz * oz)
+    return far < limit * (1.0 - 1e-5)
+
+
 @njit(cache=True, error_model='numpy', fastmath={'nsz', 'contract'})
-def _stamp_hits(depth, a_cols, a_sq, b_rows, T, nx, ny, nz, limit, stamps, stamp, returns):
+def _stamp_hits(depth, a_cols, a_sq, b_rows, T, nx, ny, nz, limit, check_range, stamps, stamp,
+                returns):
     """Stamp the voxel holding each return within range and copy the returns into ``returns``
     (H * W, no return -> 0: level 0 of the footprint pyramid); return (returns, negative
-    finite depths seen).
+    finite depths seen). Without ``check_range`` (``_grid_within_range``) the range test is
+    left out.
 
     ``T`` maps optical-frame points to grid coordinates (world, shifted to the grid origin and
     divided by the resolution), so a return's voxel is the floor of its coordinates. Each row
@@ -193,16 +213,6 @@ def _stamp_hits(depth, a_cols, a_sq, b_rows, T, nx, ny, nz, limit, stamps, stamp
     flat_depth = depth.reshape(-1)
     bits = flat_depth.view(np.uint32)
     blocks = width // _SPAN_BLOCK
-    # The range test is left out when the whole grid lies within max range (a box lies in a
-    # ball when its eight corners do; the slack keeps the test where float32 rounding of a
-    # return's distance could matter).
-    res2 = 1.0 / (float(t00) * t00 + float(t10) * t10 + float(t20) * t20)
-    far = 0.0
-    for cx in (0.0, float(nx)):
-        for cy in (0.0, float(ny)):
-            for cz in (0.0, float(nz)):
-                far = max(far, ((cx - t03) ** 2 + (cy - t13) ** 2 + (cz - t23) ** 2) * res2)
-    check_range = far > limit * (1.0 - 1e-5)
     for v in range(height):
         b = b_rows[v]
         g0, g1, g2 = t01 * b + t02, t11 * b + t12, t21 * b + t22
@@ -455,17 +465,6 @@ def _apply_misses(log_odds, lookup, levels, iota, width, height, fx, fy, cx, cy,
             for i in range(4):
                 planes[count, i] = row[i]
             count += 1
-    # A grid wholly within max range (its eight corners are) needs no ball clipping.
-    far = 0.0
-    for cx in (origin[0], origin[0] + nx * res):
-        for cy in (origin[1], origin[1] + ny * res):
-            for cz in (origin[2], origin[2] + nz * res):
-                ox = A[0, 0] * cx + A[0, 1] * cy + A[0, 2] * cz + A[0, 3]
-                oy = A[1, 0] * cx + A[1, 1] * cy + A[1, 2] * cz + A[1, 3]
-                oz = A[2, 0] * cx + A[2, 1] * cy + A[2, 2] * cz + A[2, 3]
-                far = max(far, ox * ox + oy * oy + oz * oz)
-    if far < limit * (1.0 - 1e-9):
-        limit = np.inf
     index = np.zeros(nx + _PAD, dtype=np.uint32)
     need = np.zeros(nx + _PAD, dtype=np.float32)
     row_lo = np.zeros(ny)
@@ -569,17 +568,18 @@ def fuse_frame(depth, a_cols, a_sq, b_rows, G, nx, ny, nz, hit_limit, stamps, st
 
     Plain Python on purpose: as one compiled kernel calling the four passes, the frame ran
     about 30 % slower once loaded from numba's cache than freshly compiled (3.55 against
-    2.68 ms on the frames of ``nbv bench mapping``); four dispatches cost a few microseconds.
+    2.68 ms on the frames of ``nbv bench mapping``); five dispatches cost a few microseconds.
     """
     height, width = depth.shape
-    valid, negative = _stamp_hits(depth, a_cols, a_sq, b_rows, G, nx, ny, nz, hit_limit, stamps,
-                                  stamp, lookup)
+    in_range = _grid_within_range(A, origin, res, nx, ny, nz, limit)
+    valid, negative = _stamp_hits(depth, a_cols, a_sq, b_rows, G, nx, ny, nz, hit_limit,
+                                  not in_range, stamps, stamp, lookup)
     if negative or valid == 0:
         return valid, 0, 0, 0, negative
     hits, changed_h = _apply_hits(log_odds, stamps, stamp, l_hit, l_max)
     _build_footprints(width, height, lookup, offsets, widths, heights, coarse, coarse_offsets,
                       row)
     misses, changed_m = _apply_misses(log_odds, lookup, levels, iota, width, height, fx, fy, cx,
-                                      cy, A, origin, res, limit, margin, foot, stamps, stamp,
-                                      l_miss, l_min)
+                                      cy, A, origin, res, np.inf if in_range else limit, margin,
+                                      foot, stamps, stamp, l_miss, l_min)
     return valid, hits, misses, changed_h + changed_m, negative
