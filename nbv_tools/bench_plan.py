@@ -304,7 +304,6 @@ def service_timing(cell, grid, repeats: int) -> dict:
             proc.kill()
             proc.wait(timeout=5)
         shutil.rmtree(scratch, ignore_errors=True)
-        shutil.rmtree(own.parent, ignore_errors=True)
 
 
 # ---- output -----------------------------------------------------------------------------
