@@ -65,10 +65,12 @@ def test_a_grid_within_max_range_is_fused_as_with_the_range_test():
     depth = render_boxes(SMALL_CAMERA, T)
     grid = box_grid()
     eye = T[:3, 3]
-    corners = np.array([[x, y, z] for x in (-0.2, 0.2) for y in (-0.2, 0.2) for z in (0.0, 0.2)])
+    low, high = grid.origin, grid.origin + np.array(grid.size) * grid.resolution
+    corners = np.array([[x, y, z] for x in (low[0], high[0]) for y in (low[1], high[1])
+                        for z in (low[2], high[2])])
     far = np.linalg.norm(corners - eye, axis=1).max()
     points = depth_to_points(depth, SMALL_CAMERA, T)
-    inside = np.all((points >= [-0.2, -0.2, 0.0]) & (points < [0.2, 0.2, 0.2]), axis=1)
+    inside = np.all((points >= low) & (points < high), axis=1)
     assert np.linalg.norm(points[inside] - eye, axis=1).max() < far - 0.05
     maps = []
     for max_range in (far + 0.01, far - 0.01):
@@ -76,7 +78,7 @@ def test_a_grid_within_max_range_is_fused_as_with_the_range_test():
         stats = DepthIntegrator(max_range).integrate(grid, depth, SMALL_CAMERA, T)
         maps.append((grid.flat.copy(), stats.hits))
     assert maps[0][1] == maps[1][1] > 100
-    centres = grid.origin + (np.indices(grid.size[::-1]).reshape(3, -1)[::-1].T + 0.5) * 0.01
+    centres = low + (np.indices(grid.size[::-1]).reshape(3, -1)[::-1].T + 0.5) * grid.resolution
     near = np.linalg.norm(centres - eye, axis=1) < far - 0.02
     np.testing.assert_array_equal(maps[0][0][near], maps[1][0][near])
 
