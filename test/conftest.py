@@ -197,10 +197,18 @@ class RosClient:
         self._thread.start()
 
     def _spin(self) -> None:
+        import rclpy
+
         try:
             self.executor.spin()
         except Exception:  # noqa: BLE001 -- the context shut down under the spinning thread
-            pass
+            # Anything else is a callback of the test that raised: it ends the spinning and
+            # every wait after it times out, so say so where pytest shows it on failure.
+            if rclpy.ok(context=self.context):
+                import traceback
+
+                print('RosClient stopped spinning: a callback raised', file=sys.stderr)
+                traceback.print_exc(file=sys.stderr)
 
     def call(self, client, request, timeout: float = 10.0):
         """Call a service (waiting for it first); the response, or AssertionError."""
