@@ -45,3 +45,15 @@ MAP_QOS = QoSProfile(depth=1, history=HistoryPolicy.KEEP_LAST,
                      durability=DurabilityPolicy.TRANSIENT_LOCAL,
                      liveliness=LivelinessPolicy.AUTOMATIC,
                      liveliness_lease_duration=Duration(seconds=MAP_LIVELINESS_LEASE))
+
+# Services (/nbv/plan, /nbv/capture, /nbv/save_map, /nbv/reset_map), on both sides. The server
+# queues at most `depth` requests; more, while its callbacks are busy, are dropped silently.
+# A Fast DDS client's reply reader receives the responses to every caller of the service, not
+# only its own, and keeps the last `depth` until it takes them: with the services default of 10,
+# a burst of answers to other callers can push out its own, and that call never completes.
+# Measured with 30 callers of /nbv/save_map at a node stalled for 1 s: 12 or 13 answered with
+# the callers at depth 10, 10 with the node's queue at 10, all 30 at 100 (docs/reliability.md).
+# Clients that may have a call in flight while others call too should use this profile.
+SERVICE_QOS = QoSProfile(depth=100, history=HistoryPolicy.KEEP_LAST,
+                         reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.VOLATILE)

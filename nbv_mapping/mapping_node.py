@@ -47,7 +47,7 @@ from visualization_msgs.msg import Marker, MarkerArray
 from nbv_common.cell import ParameterError, ParamSpec
 from nbv_common.node_main import main_with
 from nbv_common.params import load_parameters
-from nbv_common.qos import LATCHED_QOS, MAP_QOS, POSE_PAIRING_QOS, SENSOR_QOS
+from nbv_common.qos import LATCHED_QOS, MAP_QOS, POSE_PAIRING_QOS, SENSOR_QOS, SERVICE_QOS
 from nbv_interfaces.msg import VoxelMap
 from nbv_interfaces.srv import Capture, SaveMap
 from nbv_mapping import convert, mapfile
@@ -160,9 +160,12 @@ class MappingNode(Node):
         self._map_pub = self.create_publisher(VoxelMap, '/nbv/map', MAP_QOS)
         self._marker_pub = self.create_publisher(MarkerArray, '/nbv/map_markers', LATCHED_QOS)
         self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
-        self.create_service(Capture, '/nbv/capture', self._on_capture, callback_group=services)
-        self.create_service(SaveMap, '/nbv/save_map', self._on_save, callback_group=services)
-        self.create_service(Trigger, '/nbv/reset_map', self._on_reset, callback_group=services)
+        self.create_service(Capture, '/nbv/capture', self._on_capture, qos_profile=SERVICE_QOS,
+                            callback_group=services)
+        self.create_service(SaveMap, '/nbv/save_map', self._on_save, qos_profile=SERVICE_QOS,
+                            callback_group=services)
+        self.create_service(Trigger, '/nbv/reset_map', self._on_reset, qos_profile=SERVICE_QOS,
+                            callback_group=services)
         self.create_timer(0.05, self._housekeeping, callback_group=timers)
         self.create_timer(1.0 / p['markers_rate'], self._publish_markers, callback_group=timers)
         self.create_timer(1.0 / p['diagnostics_rate'], self._publish_diagnostics,

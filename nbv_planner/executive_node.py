@@ -22,7 +22,7 @@ from std_srvs.srv import Trigger
 from nbv_common.cell import ParamSpec
 from nbv_common.node_main import main_with
 from nbv_common.params import load_parameters
-from nbv_common.qos import LATCHED_QOS
+from nbv_common.qos import LATCHED_QOS, SERVICE_QOS
 from nbv_interfaces.action import Reconstruct
 from nbv_interfaces.msg import VoxelMap
 from nbv_interfaces.srv import Capture, PlanViews, SaveMap
@@ -86,10 +86,12 @@ class ExecutiveNode(Node):
         self._busy = threading.Lock()
         self._visited: dict[str, set[int]] = {}   # arm -> poses visited in the current goal
         self.dispatcher = Dispatcher(self, self.cell, self._group)
-        self._plan = self.create_client(PlanViews, '/nbv/plan', callback_group=self._group)
-        self._capture = self.create_client(Capture, '/nbv/capture', callback_group=self._group)
-        self._save = self.create_client(SaveMap, '/nbv/save_map', callback_group=self._group)
-        self._reset = self.create_client(Trigger, '/nbv/reset_map', callback_group=self._group)
+        # SERVICE_QOS: other callers of these services must not push our answers out.
+        clients = {'qos_profile': SERVICE_QOS, 'callback_group': self._group}
+        self._plan = self.create_client(PlanViews, '/nbv/plan', **clients)
+        self._capture = self.create_client(Capture, '/nbv/capture', **clients)
+        self._save = self.create_client(SaveMap, '/nbv/save_map', **clients)
+        self._reset = self.create_client(Trigger, '/nbv/reset_map', **clients)
         self.create_subscription(VoxelMap, '/nbv/map', self._on_map, LATCHED_QOS,
                                  callback_group=self._group)
         self.create_subscription(PointCloud2, '/reference/points', self._on_reference,

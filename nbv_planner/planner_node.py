@@ -20,14 +20,13 @@ import numpy as np
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
 from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import ColorRGBA
 from visualization_msgs.msg import Marker, MarkerArray
 
 from nbv_common.cell import ParameterError, ParamSpec, TypedListSpec
 from nbv_common.node_main import main_with
 from nbv_common.params import load_parameters
-from nbv_common.qos import LATCHED_QOS, MAP_QOS
+from nbv_common.qos import LATCHED_QOS, MAP_QOS, SERVICE_QOS
 from nbv_interfaces.msg import VoxelMap
 from nbv_interfaces.srv import PlanViews
 from nbv_mapping import convert
@@ -57,13 +56,6 @@ NODE_SPECS = (
     ParamSpec('markers_topic', '/nbv/plan_markers',
               'MarkerArray of the candidates coloured by their gain F'),
 )
-
-
-# The services default keeps the last 10 requests: a burst of callers while one plan computes
-# would overflow it and lose requests silently. 100 deep holds any realistic burst.
-_SERVICE_QOS = QoSProfile(depth=100, history=HistoryPolicy.KEEP_LAST,
-                          reliability=ReliabilityPolicy.RELIABLE,
-                          durability=DurabilityPolicy.VOLATILE)
 
 
 class PlannerNode(Node):
@@ -124,7 +116,7 @@ class PlannerNode(Node):
                     PoseArray, self.cell.topic('candidates', arm),
                     lambda msg, arm=arm: self._on_candidates(arm, msg), LATCHED_QOS,
                     callback_group=self._io_group)
-        self.create_service(PlanViews, '/nbv/plan', self._on_plan, qos_profile=_SERVICE_QOS,
+        self.create_service(PlanViews, '/nbv/plan', self._on_plan, qos_profile=SERVICE_QOS,
                             callback_group=self._service_group)
         self.get_logger().info(
             f"planner ready on /nbv/plan for arms {', '.join(self.cell.arm_names)} "

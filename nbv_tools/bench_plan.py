@@ -226,7 +226,7 @@ def service_timing(cell, grid, repeats: int) -> dict:
 
     from nbv_common.cell import default_config_path
     from nbv_common.dds import use_cell_profile
-    from nbv_common.qos import MAP_QOS
+    from nbv_common.qos import MAP_QOS, SERVICE_QOS
     from nbv_interfaces.msg import VoxelMap
     from nbv_interfaces.srv import PlanViews
     from nbv_mapping import convert
@@ -258,7 +258,7 @@ def service_timing(cell, grid, repeats: int) -> dict:
     executor.add_node(node)
     try:
         pub = node.create_publisher(VoxelMap, '/nbv/map', MAP_QOS)
-        client = node.create_client(PlanViews, '/nbv/plan')
+        client = node.create_client(PlanViews, '/nbv/plan', qos_profile=SERVICE_QOS)
         if not client.wait_for_service(timeout_sec=60.0):
             raise RuntimeError('planner_node did not offer /nbv/plan within 60 s')
 

@@ -6,6 +6,7 @@ session fails if any process of ours is still alive at its end.
 """
 from __future__ import annotations
 
+import contextlib
 import os
 from pathlib import Path
 import random
@@ -49,6 +50,23 @@ def wait_for(predicate: Callable[[], Any], timeout: float, interval: float = 0.0
         if time.monotonic() >= deadline:
             raise AssertionError(f'timed out after {timeout:g} s waiting for {what}')
         time.sleep(interval)
+
+
+def wait_for_answers(futures: list, timeout: float, what: str) -> float:
+    """Wait until every future of ``futures`` is done, for at most ``timeout`` [s]; the seconds
+    it took.
+
+    At the deadline, raises AssertionError saying how many were answered and which were not.
+    """
+    t0 = time.monotonic()
+    try:
+        wait_for(lambda: all(f.done() for f in futures), timeout, what=what)
+    except AssertionError:
+        missing = [i for i, f in enumerate(futures) if not f.done()]
+        raise AssertionError(f'timed out after {timeout:g} s waiting for {what}: '
+                             f'{len(futures) - len(missing)} of {len(futures)} answered, '
+                             f'none for calls {missing}') from None
+    return time.monotonic() - t0
 
 
 def free_domain_id() -> int:
@@ -98,6 +116,19 @@ class NodeProcess:
                 pass
         _kill_group(self.proc)
         return self.proc.returncode
+
+    @contextlib.contextmanager
+    def stalled(self):
+        """SIGSTOP the process for the body of a ``with``, SIGCONT after it (also on failure).
+
+        To its peers it is then a node stuck in a long callback or starved of CPU: what is sent
+        to it piles up in its queues until it runs again.
+        """
+        os.kill(self.pid, signal.SIGSTOP)
+        try:
+            yield self
+        finally:
+            os.kill(self.pid, signal.SIGCONT)
 
     def kill9(self) -> None:
         """SIGKILL now (a crash), and reap it."""

@@ -16,7 +16,7 @@ import psutil
 import pytest
 import yaml
 
-from conftest import RosClient, wait_for
+from conftest import RosClient, wait_for, wait_for_answers
 from nbv_common.cell import default_config_path
 
 SOAK = os.environ.get('NBV_SOAK', '') not in ('', '0')
@@ -219,6 +219,7 @@ def test_continuous_fusion_of_both_cameras_at_30_hz_and_the_map_to_three_subscri
 
 def test_fifty_concurrent_plans_on_a_live_graph_all_answered_correctly(node_process,
                                                                        ros_client, tmp_path):
+    from nbv_common.qos import SERVICE_QOS
     from nbv_interfaces.srv import Capture, PlanViews
 
     config = _config(tmp_path, {})
@@ -251,14 +252,15 @@ def test_fifty_concurrent_plans_on_a_live_graph_all_answered_correctly(node_proc
                                                      seed=7), timeout=60)
         assert r.success, r.message
         expected[kind] = r
-    clients = [ros_client.node.create_client(PlanViews, '/nbv/plan')
+    # SERVICE_QOS: each client's reply reader receives all 50 answers; at the services default
+    # depth of 10 the others' answers could push out its own.
+    clients = [ros_client.node.create_client(PlanViews, '/nbv/plan', qos_profile=SERVICE_QOS)
                for _ in range(CONCURRENT_PLANS)]
     wait_for(lambda: all(c.service_is_ready() for c in clients), 20,
              what=f'{CONCURRENT_PLANS} clients')
     t0 = time.monotonic()
     futures = [ask(c, kinds[i % len(kinds)], 7) for i, c in enumerate(clients)]
-    wait_for(lambda: all(f.done() for f in futures), 120,
-             what=f'{CONCURRENT_PLANS} concurrent answers')
+    wait_for_answers(futures, 120, f'{CONCURRENT_PLANS} concurrent answers')
     elapsed = time.monotonic() - t0
     for i, f in enumerate(futures):
         r, exp = f.result(), expected[kinds[i % len(kinds)]]

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 import conftest
-from conftest import wait_for
+from conftest import wait_for, wait_for_answers
 from mapping_scenes import SMALL_CAMERA, render_boxes, ring_poses
 
 pytest.importorskip('rclpy')
@@ -244,14 +244,19 @@ def shared(tmp_path_factory):
                                 start_new_session=True, cwd=str(tmp))
     conftest._STARTED.append(proc)
     node = conftest.NodeProcess('mapping_node', proc, log_path)
-    client = conftest.RosClient(int(env['ROS_DOMAIN_ID']))
-    cell = Cell(client)
+    # The node is stopped however the setup ends: a Cell that failed to build left it running.
     try:
-        wait_ready(cell)
-        yield node, cell, tmp
+        client = conftest.RosClient(int(env['ROS_DOMAIN_ID']))
+        try:
+            cell = Cell(client)
+            try:
+                wait_ready(cell)
+                yield node, cell, tmp
+            finally:
+                cell.close()
+        finally:
+            client.close()
     finally:
-        cell.close()
-        client.close()
         node.stop()
 
 
@@ -405,6 +410,34 @@ def test_save_map_only_inside_the_map_directory(shared):
     for name in ('occupied.ply', 'octo.bt'):
         r = call(cell, cell.save, SaveMap.Request(name=name))
         assert r.success and (tmp / 'maps' / name).exists(), r.message
+
+
+def test_a_burst_of_calls_at_a_stalled_node_is_answered_in_full(shared):
+    # 30 callers at once while the node is stalled (SIGSTOP): the requests pile up in its
+    # queue and its 30 quick answers go out as a burst, which every caller's reply reader
+    # receives whole. Both queues must hold it (SERVICE_QOS); at the services default depth of
+    # 10 the node kept only 10 of the requests.
+    from nbv_common.qos import SERVICE_QOS
+    from nbv_interfaces.srv import SaveMap
+    node, cell, _ = shared
+    names = [f'burst-{i}.txt' for i in range(30)]
+    # The callers' own participant, closed with them: the shared client stays as it was.
+    callers = conftest.RosClient(cell.client.context.get_domain_id())
+    try:
+        clients = [callers.node.create_client(SaveMap, '/nbv/save_map', qos_profile=SERVICE_QOS)
+                   for _ in names]
+        wait_for(lambda: all(c.service_is_ready() for c in clients), 15,
+                 what='30 save clients')
+        with node.stalled():
+            futures = [c.call_async(SaveMap.Request(name=n)) for c, n in zip(clients, names)]
+            time.sleep(1.0)  # the stall itself: the requests pile up at the stopped node
+        wait_for_answers(futures, 30, '30 answers of the stalled node')
+    finally:
+        callers.close()
+    for name, f in zip(names, futures):
+        r = f.result()
+        assert not r.success and r.message.startswith('refused') and name in r.message, \
+            r.message
 
 
 def test_reset_forgets_the_map_and_raises_the_revision(shared):

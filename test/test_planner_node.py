@@ -2,12 +2,13 @@
 candidates published or taken from topics, markers."""
 from pathlib import Path
 import tempfile
+import time
 
 import numpy as np
 import pytest
 import yaml
 
-from conftest import wait_for, write_params
+from conftest import wait_for, wait_for_answers, write_params
 from nbv_common.cell import CellConfig, default_config_path, flatten, resolve_values
 from nbv_planner.candidates import cell_candidates
 from nbv_planner.strategies import ForbiddenPair, plan_views
@@ -61,8 +62,9 @@ def request(criterion='', strategy='', arms=(), seed=0):
 
 
 def plan_client(ros_client):
+    from nbv_common.qos import SERVICE_QOS
     from nbv_interfaces.srv import PlanViews
-    return ros_client.node.create_client(PlanViews, '/nbv/plan')
+    return ros_client.node.create_client(PlanViews, '/nbv/plan', qos_profile=SERVICE_QOS)
 
 
 def wait_for_revision(ros_client, client, revision, **kw):
@@ -80,7 +82,7 @@ def test_plans_answers_errors_and_concurrent_callers(node_process, ros_client):
     from visualization_msgs.msg import MarkerArray
 
     cell = make_cell()
-    start_planner(node_process)
+    planner = start_planner(node_process)
     client = plan_client(ros_client)
 
     # Before any map: an answer that says so.
@@ -141,15 +143,24 @@ def test_plans_answers_errors_and_concurrent_callers(node_process, ros_client):
         r = ros_client.call(client, req)
         assert not r.success and words in r.message, r.message
 
-    # 20 callers at once, a mix of criteria, strategies and arm subsets: all correct.
+    # 20 callers at once, a mix of criteria, strategies and arm subsets: all correct. They
+    # reach the planner as one burst, sent while it is stalled as a planner busy in a long
+    # callback or starved of CPU is. Its request queue and each caller's reply queue
+    # (SERVICE_QOS) must hold the whole burst: with the planner's queue at the services
+    # default depth of 10, only 10 of the 20 were answered.
     kinds = [(c, s) for c in ('oa', 've', 'oa_legacy') for s in
              ('joint', 'independent', 'greedy', 'random')]
     reqs = [(kinds[i % len(kinds)], ['right'] if i % 7 == 3 else []) for i in range(20)]
+    # Each criterion scored once before: the burst's answers then follow each other closely.
+    for criterion in ('ve', 'oa_legacy'):
+        assert ros_client.call(client, request(criterion)).success
     clients = [plan_client(ros_client) for _ in range(20)]
     wait_for(lambda: all(c.service_is_ready() for c in clients), 10.0, what='20 clients')
-    futures = [c.call_async(request(k[0], k[1], arms, seed=3))
-               for c, (k, arms) in zip(clients, reqs)]
-    wait_for(lambda: all(f.done() for f in futures), 60.0, what='20 concurrent answers')
+    with planner.stalled():
+        futures = [c.call_async(request(k[0], k[1], arms, seed=3))
+                   for c, (k, arms) in zip(clients, reqs)]
+        time.sleep(1.0)  # the stall itself: the requests pile up at the stopped planner
+    wait_for_answers(futures, 60.0, '20 concurrent answers')
     for f, ((criterion, strategy), arms) in zip(futures, reqs):
         r = f.result()
         assert r.success, r.message
