@@ -258,10 +258,13 @@ class RosClient:
     def close(self) -> None:
         import rclpy
 
+        # The spinning ends before anything is destroyed: a node destroyed under a spinning
+        # executor fails the tasks still in flight on their handles ("exception was never
+        # retrieved" at exit).
         self.executor.shutdown(timeout_sec=2.0)
+        self._thread.join(timeout=5.0)
         self.node.destroy_node()
         rclpy.try_shutdown(context=self.context)
-        self._thread.join(timeout=5.0)
 
 
 @pytest.fixture

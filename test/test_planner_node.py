@@ -39,10 +39,11 @@ def scene_grid(cell: CellConfig, revision: int = 7):
     return grid
 
 
-def start_planner(node_process, **params):
+def start_planner(node_process, tmp_path, **params):
     merged = {'ray_stride': STRIDE, **CELL, 'candidate_source': 'config', **params}
     # Under the node's own name, so that it wins over the default config's planner section.
-    own = write_params(Path(tempfile.mkdtemp()) / 'planner.yaml', 'planner_node', merged)
+    own = write_params(Path(tempfile.mkdtemp(dir=tmp_path)) / 'planner.yaml', 'planner_node',
+                       merged)
     return node_process('planner_node', params_files=[default_config_path(), own])
 
 
@@ -75,14 +76,14 @@ def wait_for_revision(ros_client, client, revision, **kw):
     return wait_for(attempt, 30.0, interval=0.05, what=f'a plan on map revision {revision}')
 
 
-def test_plans_answers_errors_and_concurrent_callers(node_process, ros_client):
+def test_plans_answers_errors_and_concurrent_callers(node_process, ros_client, tmp_path):
     from geometry_msgs.msg import PoseArray
     from nbv_common.qos import LATCHED_QOS
     from nbv_mapping import convert
     from visualization_msgs.msg import MarkerArray
 
     cell = make_cell()
-    planner = start_planner(node_process)
+    planner = start_planner(node_process, tmp_path)
     client = plan_client(ros_client)
 
     # Before any map: an answer that says so.
@@ -176,7 +177,7 @@ def test_plans_answers_errors_and_concurrent_callers(node_process, ros_client):
             assert r.gain == pytest.approx(exp.gain, rel=1e-9)
 
 
-def test_topic_candidates_limits_and_forbidden_pairs(node_process, ros_client):
+def test_topic_candidates_limits_and_forbidden_pairs(node_process, ros_client, tmp_path):
     from geometry_msgs.msg import PoseArray
     from nbv_common.qos import LATCHED_QOS
     from nbv_mapping import convert
@@ -188,7 +189,7 @@ def test_topic_candidates_limits_and_forbidden_pairs(node_process, ros_client):
     best = plan_views(scene_grid(cell), mine, cell.camera, cell.max_range, 'oa', 'greedy',
                       stride=STRIDE)
     forbidden = f'left:{best.pose_indices[0]}:right:{best.pose_indices[1]}'
-    start_planner(node_process, candidate_source='topic', joint_limit=8,
+    start_planner(node_process, tmp_path, candidate_source='topic', joint_limit=8,
                   forbidden_pairs=[forbidden])
     client = plan_client(ros_client)
     grid = scene_grid(cell)
@@ -225,15 +226,15 @@ def test_topic_candidates_limits_and_forbidden_pairs(node_process, ros_client):
     assert ros_client.call(client, request(strategy='joint', arms=['right'])).success
 
 
-def test_bad_forbidden_pair_is_refused_at_start(node_process):
-    node = start_planner(node_process, forbidden_pairs=['left:0:nose:1'])
+def test_bad_forbidden_pair_is_refused_at_start(node_process, tmp_path):
+    node = start_planner(node_process, tmp_path, forbidden_pairs=['left:0:nose:1'])
     wait_for(lambda: not node.alive(), 30.0, what='the planner to refuse its parameters')
     assert node.proc.returncode == 2
     assert "unknown arm 'nose'" in node.log()
 
 
 def test_an_earlier_map_arriving_late_is_ignored_and_a_restart_is_taken(node_process,
-                                                                         ros_client):
+                                                                         ros_client, tmp_path):
     from builtin_interfaces.msg import Time
 
     from nbv_common.qos import MAP_QOS
@@ -241,7 +242,7 @@ def test_an_earlier_map_arriving_late_is_ignored_and_a_restart_is_taken(node_pro
     from nbv_mapping import convert
 
     cell = make_cell()
-    planner = start_planner(node_process)
+    planner = start_planner(node_process, tmp_path)
     client = plan_client(ros_client)
     pub = ros_client.node.create_publisher(VoxelMap, '/nbv/map', MAP_QOS)
     now = ros_client.node.get_clock().now().to_msg()
