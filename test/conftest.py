@@ -52,13 +52,11 @@ def wait_for(predicate: Callable[[], Any], timeout: float, interval: float = 0.0
         time.sleep(interval)
 
 
-def wait_for_answers(futures: list, timeout: float, what: str) -> float:
-    """Wait until every future of ``futures`` is done, for at most ``timeout`` [s]; the seconds
-    it took.
+def wait_for_answers(futures: list, timeout: float, what: str) -> None:
+    """Wait until every future of ``futures`` is done, for at most ``timeout`` [s].
 
     At the deadline, raises AssertionError saying how many were answered and which were not.
     """
-    t0 = time.monotonic()
     try:
         wait_for(lambda: all(f.done() for f in futures), timeout, what=what)
     except AssertionError:
@@ -66,7 +64,6 @@ def wait_for_answers(futures: list, timeout: float, what: str) -> float:
         raise AssertionError(f'timed out after {timeout:g} s waiting for {what}: '
                              f'{len(futures) - len(missing)} of {len(futures)} answered, '
                              f'none for calls {missing}') from None
-    return time.monotonic() - t0
 
 
 def free_domain_id() -> int:

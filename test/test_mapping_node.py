@@ -2,7 +2,7 @@
 of bad input (counted under its reason, logged, the node up and the map unchanged)."""
 from __future__ import annotations
 
-from contextlib import contextmanager
+from contextlib import ExitStack, contextmanager
 import os
 import subprocess
 import threading
@@ -244,20 +244,16 @@ def shared(tmp_path_factory):
                                 start_new_session=True, cwd=str(tmp))
     conftest._STARTED.append(proc)
     node = conftest.NodeProcess('mapping_node', proc, log_path)
-    # The node is stopped however the setup ends: a Cell that failed to build left it running.
-    try:
+    # Torn down in reverse however the setup ends: a Cell that failed to build left the node
+    # running.
+    with ExitStack() as stack:
+        stack.callback(node.stop)
         client = conftest.RosClient(int(env['ROS_DOMAIN_ID']))
-        try:
-            cell = Cell(client)
-            try:
-                wait_ready(cell)
-                yield node, cell, tmp
-            finally:
-                cell.close()
-        finally:
-            client.close()
-    finally:
-        node.stop()
+        stack.callback(client.close)
+        cell = Cell(client)
+        stack.callback(cell.close)
+        wait_ready(cell)
+        yield node, cell, tmp
 
 
 def test_capture_fuses_one_settled_frame_per_arm(shared):
