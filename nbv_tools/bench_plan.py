@@ -252,11 +252,13 @@ def service_timing(cell, grid, repeats: int) -> dict:
     from rclpy.executors import SingleThreadedExecutor
 
     context = rclpy.Context()
-    rclpy.init(context=context, domain_id=domain)
-    node = rclpy.create_node('bench_plan_client', context=context)
-    executor = SingleThreadedExecutor(context=context)
-    executor.add_node(node)
+    node = executor = None
+    # The planner process and the scratch directory go however the client's setup ends.
     try:
+        rclpy.init(context=context, domain_id=domain)
+        node = rclpy.create_node('bench_plan_client', context=context)
+        executor = SingleThreadedExecutor(context=context)
+        executor.add_node(node)
         pub = node.create_publisher(VoxelMap, '/nbv/map', MAP_QOS)
         client = node.create_client(PlanViews, '/nbv/plan', qos_profile=SERVICE_QOS)
         if not client.wait_for_service(timeout_sec=60.0):
@@ -294,8 +296,10 @@ def service_timing(cell, grid, repeats: int) -> dict:
                 'plan_ms_service_oa_cached': 1e3 * statistics.median(cached),
                 'service_reported_planning_ms': 1e3 * response.planning_time}
     finally:
-        executor.shutdown()
-        node.destroy_node()
+        if executor is not None:
+            executor.shutdown()
+        if node is not None:
+            node.destroy_node()
         rclpy.try_shutdown(context=context)
         proc.terminate()
         try:
