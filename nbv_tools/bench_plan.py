@@ -231,6 +231,7 @@ def service_timing(cell, grid, repeats: int) -> dict:
     from nbv_interfaces.srv import PlanViews
     from nbv_mapping import convert
     from nbv_tools.launcher import find_executable
+    from nbv_tools.processes import end_session
 
     # The default cell takes candidates from the stand-in's topics; here the planner makes the
     # same sets from the config (cell_candidates, as the offline part above). The override
@@ -301,12 +302,7 @@ def service_timing(cell, grid, repeats: int) -> dict:
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown(context=context)
-        proc.terminate()
-        try:
-            proc.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(timeout=5)
+        end_session(proc, grace=10.0)
         shutil.rmtree(scratch, ignore_errors=True)
 
 
