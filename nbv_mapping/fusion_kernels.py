@@ -124,20 +124,37 @@ def _row_span(bits, blocks):
 
 def _span_hits_kernel(check_range: bool):
     """The branch-free part of ``_stamp_hits`` for one row's span of n pixels (all slices
-    from the span's first pixel): copy the returns, count them and the negative depths per
-    column, and put each pixel's voxel slot (or the spare slot) in ``slots``; with or without
-    the range test (a constant of each compiled copy: the copy without it has none of its
-    arithmetic, about 0.02 ms of a bench frame's 0.85)."""
+    from the span's first pixel; ``span_bits`` is ``span`` as uint32): copy the returns, put
+    each pixel's voxel slot (or the spare slot) in ``slots``, and return (the count of returns,
+    the least of bits - 0x80000001 as uint32, which lies below 0x7F7FFFFF exactly when the
+    span holds a negative finite depth other than -0). With or without the range test (a
+    constant of each compiled copy: the copy without it has none of its arithmetic, about
+    0.02 ms of a bench frame's 0.71).
+
+    The tests run on the bits, as unsigned compares (integer vector code): LLVM turned the
+    same tests on floats into a longer integer sequence of its own, and this loop is the
+    larger part of the pass. Both sums are unsigned 32-bit reductions held in registers;
+    float sums (or per-column counts in memory, as before) cost about 0.1 ms per bench
+    frame more (0.89 -> 0.71 ms for the pass, with the two changes above).
+    """
     @njit(cache=True, inline='always', error_model='numpy', fastmath={'nsz', 'contract'})
-    def span_hits(span, span_out, span_a, span_sq, span_valid, span_negative, slots, n, t00,
-                  t03, t10, t13, t20, t23, g0, g1, g2, bb1, limit, nxf, nyf, nzf, dummy):
-        zero, one, inf = _F32(0.0), _F32(1.0), _F32(np.inf)
+    def span_hits(span, span_bits, span_out, span_a, span_sq, slots, n, t00, t03, t10, t13,
+                  t20, t23, g0, g1, g2, bb1, limit, nxf, nyf, nzf, dummy):
+        zero = _F32(0.0)
         nxyf = nxf * nyf
+        one, largest = np.uint32(1), np.uint32(0x7F7FFFFF)
+        first_negative = np.uint32(0x80000001)
+        count = np.uint32(0)
+        low = np.uint32(0xFFFFFFFF)
         for u in range(n):
             d = span[u]
-            returned = (d > zero) & (d < inf)  # 0, NaN, -inf, +inf: no return
-            span_valid[u] += one if returned else zero
-            span_negative[u] += one if (d < zero) & (d > -inf) else zero
+            bits = span_bits[u]
+            # 0 < d < inf: bits 1 to 0x7F7FFFFF (0, NaN and -inf / +inf are no return).
+            returned = np.uint32(bits - one) < largest
+            count = np.uint32(count + np.uint32(1 if returned else 0))
+            # d < 0 and finite: bits 0x80000001 to 0xFF7FFFFF.
+            x = np.uint32(bits - first_negative)
+            low = x if x < low else low
             span_out[u] = d if returned else zero
             a = span_a[u]
             f0 = t03 + d * (t00 * a + g0)
@@ -152,6 +169,7 @@ def _span_hits_kernel(check_range: bool):
             # multiply.
             flat = np.floor(f0) + nxf * np.floor(f1) + nxyf * np.floor(f2)
             slots[u] = np.int32(flat if ok else dummy)
+        return count, low
     return span_hits
 
 
@@ -206,10 +224,8 @@ def _stamp_hits(depth, a_cols, a_sq, b_rows, T, nx, ny, nz, limit, check_range, 
     t10, t11, t12, t13 = T[1, 0], T[1, 1], T[1, 2], T[1, 3]
     t20, t21, t22, t23 = T[2, 0], T[2, 1], T[2, 2], T[2, 3]
     slots = np.empty(width, dtype=np.uint32)
-    # Per-column counts (float32, exact below 2^24 rows) rather than two running sums: a sum
-    # carried across the row would keep the loop from using all eight float32 lanes.
-    valid_cols = np.zeros(width, dtype=np.float32)
-    negative_cols = np.zeros(width, dtype=np.float32)
+    valid = 0
+    low = np.uint32(0xFFFFFFFF)  # the least of the spans' (see _span_hits_kernel)
     flat_depth = depth.reshape(-1)
     bits = flat_depth.view(np.uint32)
     blocks = width // _SPAN_BLOCK
@@ -225,22 +241,25 @@ def _stamp_hits(depth, a_cols, a_sq, b_rows, T, nx, ny, nz, limit, check_range, 
         out[hi:] = zero
         # Slices indexed from 0: the loop compiles to vector code (see the module docstring).
         span, span_out, span_a, span_sq = row[lo:hi], out[lo:hi], a_cols[lo:hi], a_sq[lo:hi]
-        span_valid, span_negative = valid_cols[lo:hi], negative_cols[lo:hi]
+        span_bits = bits[base + lo:base + hi]
         if check_range:
-            _span_hits_ranged(span, span_out, span_a, span_sq, span_valid, span_negative, slots,
-                              hi - lo, t00, t03, t10, t13, t20, t23, g0, g1, g2, bb1, limit,
-                              nxf, nyf, nzf, dummy)
+            count, least = _span_hits_ranged(span, span_bits, span_out, span_a, span_sq, slots,
+                                             hi - lo, t00, t03, t10, t13, t20, t23, g0, g1, g2,
+                                             bb1, limit, nxf, nyf, nzf, dummy)
         else:
-            _span_hits_in_range(span, span_out, span_a, span_sq, span_valid, span_negative,
-                                slots, hi - lo, t00, t03, t10, t13, t20, t23, g0, g1, g2, bb1,
-                                limit, nxf, nyf, nzf, dummy)
+            count, least = _span_hits_in_range(span, span_bits, span_out, span_a, span_sq,
+                                               slots, hi - lo, t00, t03, t10, t13, t20, t23,
+                                               g0, g1, g2, bb1, limit, nxf, nyf, nzf, dummy)
+        valid += count
+        low = least if least < low else low
         for u in range(hi - lo):
             stamps[slots[u]] = stamp
-    valid = 0
     negative = 0
-    for u in range(width):
-        valid += int(valid_cols[u])
-        negative += int(negative_cols[u])
+    if low < np.uint32(0x7F7FFFFF):
+        # Some negative depth: count them all for the error (such a frame is refused).
+        for i in range(flat_depth.size):
+            d = flat_depth[i]
+            negative += (d < zero) & (d > -np.inf)
     return valid, negative
 
 

@@ -121,6 +121,33 @@ def test_mixed_no_return_pixels_are_skipped():
     assert grid.flat[8] == HIT and grid.flat[9] == MISS
 
 
+# Every class of float32 the hit pass tells apart on the bits: no return (+-0, NaN of either
+# sign, +-inf), a return (the least denormal to the largest finite), and negative finite (the
+# frame is refused).
+NO_RETURN = [0.0, -0.0, np.nan, np.copysign(np.nan, -1.0), np.inf, -np.inf]
+RETURNS = [1e-45, 1e-38, 0.65, 3.4028235e38]
+NEGATIVE = [-1e-45, -0.1, -3.4028235e38]
+WIDE_CAMERA = CameraIntrinsics(64, 6, 50.0, 50.0, 31.5, 2.5)  # rows of whole vectors
+
+
+def test_special_values_are_told_apart_in_wide_rows():
+    rng = np.random.default_rng(7)
+    values = np.array(NO_RETURN + RETURNS, dtype=np.float32)
+    depth = values[rng.integers(0, values.size, size=(6, 64))]
+    depth[3] = np.nan  # a row without returns
+    valid = int(np.count_nonzero(np.isfinite(depth) & (depth > 0)))
+    stats = integrate_depth(column(), depth, WIDE_CAMERA, down())
+    assert stats.valid_pixels == valid > 100
+    for value in NEGATIVE:
+        bad = depth.copy()
+        spots = rng.choice(bad.size, size=5, replace=False)
+        bad.flat[spots] = value
+        grid = column()
+        with pytest.raises(ValueError, match='holds 5 negative'):
+            integrate_depth(grid, bad, WIDE_CAMERA, down())
+        assert grid.equals(column())
+
+
 def test_negative_depth_is_refused_and_the_grid_unchanged():
     grid = column()
     depth = flat_depth(0.65)
