@@ -369,9 +369,16 @@ def _build_footprints(width, height, lookup, offsets, widths, heights, coarse, c
 
 
 @njit(cache=True, inline='always', error_model='numpy')
+def _smaller(p, q):
+    """min(p, q) for values that are never NaN, as the select that vectorises (see _larger)."""
+    return p if p < q else q
+
+
+@njit(cache=True, inline='always', error_model='numpy')
 def _bounded(x):
-    """x limited to +-1e9, so that floor / ceil of a near-division by zero stay integers."""
-    return min(max(x, -1e9), 1e9)
+    """x (never NaN) limited to +-1e9, so that floor / ceil of a near-division by zero stay
+    integers."""
+    return _smaller(_larger(x, -1e9), 1e9)
 
 
 @njit(cache=True, inline='always', error_model='numpy')
@@ -466,19 +473,23 @@ def _apply_misses(log_odds, lookup, levels, iota, width, height, fx, fy, cx, cy,
         u_lo, u_hi, v_lo, v_hi = _return_box(lookup, levels, width, height)
         if u_lo >= u_hi:
             return 0, 0
-    # The row clipping's half-planes, a . (x, y, z, 1) >= 0 in the optical frame: z ahead,
-    # the footprint overlapping the image (multiplied by z > 0), the centre inside the return
-    # box (a box side at the image border constrains nothing: centres are clamped to it).
-    planes = np.zeros((9, 4))
+    # The row clipping's half-planes, a . (x, y, z, 1) >= 0 in the optical frame: z ahead, and
+    # on each side of the image either the footprint overlapping the image (multiplied by
+    # z > 0) or, where the return box's side lies inside the image, the centre inside the box,
+    # which implies the other (a box side at the image border constrains nothing: centres are
+    # clamped to it).
+    planes = np.zeros((5, 4))
     count = 0
     use_u_lo = 1.0 if u_lo > 0.0 else 0.0
     use_u_hi = 1.0 if u_hi < width else 0.0
     use_v_lo = 1.0 if v_lo > 0.0 else 0.0
     use_v_hi = 1.0 if v_hi < height else 0.0
-    for row in ((0.0, 0.0, 1.0, -1e-6, 1.0), (fx, 0.0, cu, eu, 1.0),
-                (-fx, 0.0, width - cu, eu, 1.0), (0.0, fy, cv, ev, 1.0),
-                (0.0, -fy, height - cv, ev, 1.0), (fx, 0.0, cu - u_lo, 0.0, use_u_lo),
-                (-fx, 0.0, u_hi - cu, 0.0, use_u_hi), (0.0, fy, cv - v_lo, 0.0, use_v_lo),
+    for row in ((0.0, 0.0, 1.0, -1e-6, 1.0),
+                (fx, 0.0, cu, eu, 1.0 - use_u_lo), (fx, 0.0, cu - u_lo, 0.0, use_u_lo),
+                (-fx, 0.0, width - cu, eu, 1.0 - use_u_hi),
+                (-fx, 0.0, u_hi - cu, 0.0, use_u_hi),
+                (0.0, fy, cv, ev, 1.0 - use_v_lo), (0.0, fy, cv - v_lo, 0.0, use_v_lo),
+                (0.0, -fy, height - cv, ev, 1.0 - use_v_hi),
                 (0.0, -fy, v_hi - cv, 0.0, use_v_hi)):
         if row[4] > 0.0:
             for i in range(4):
@@ -488,6 +499,12 @@ def _apply_misses(log_odds, lookup, levels, iota, width, height, fx, fy, cx, cy,
     need = np.zeros(nx + _PAD, dtype=np.float32)
     row_lo = np.zeros(ny)
     row_hi = np.zeros(ny)
+    # The row numbers as floats, and np.ceil / np.floor (float results) rather than math's
+    # (integers in numba): the clipping loops then need no conversions between int64 and
+    # float64, which AVX2 lacks and which had kept them at scalar speed (0.09 -> 0.04 ms per
+    # bench frame).
+    rows = np.arange(ny).astype(np.float64)
+    nxf = float(nx)
     misses = 0
     changed = 0
     wx = origin[0] + 0.5 * res
@@ -511,14 +528,16 @@ def _apply_misses(log_odds, lookup, levels, iota, width, height, fx, fy, cx, cy,
             if b > 0.0:
                 r = -1.0 / b
                 for iy in range(ny):
-                    row_lo[iy] = max(row_lo[iy], math.ceil(_bounded((a0 + iy * da) * r)))
+                    row_lo[iy] = _larger(row_lo[iy],
+                                         np.ceil(_bounded((a0 + rows[iy] * da) * r)))
             elif b < 0.0:
                 r = -1.0 / b
                 for iy in range(ny):
-                    row_hi[iy] = min(row_hi[iy], math.floor(_bounded((a0 + iy * da) * r)) + 1.0)
+                    row_hi[iy] = _smaller(row_hi[iy],
+                                          np.floor(_bounded((a0 + rows[iy] * da) * r)) + 1.0)
             else:
                 for iy in range(ny):
-                    row_hi[iy] = min(row_hi[iy], nx if a0 + iy * da >= 0.0 else 0.0)
+                    row_hi[iy] = _smaller(row_hi[iy], nxf if a0 + rows[iy] * da >= 0.0 else 0.0)
         for iy in range(ny):
             lo, hi = int(row_lo[iy]), int(row_hi[iy])
             if lo >= hi:
