@@ -168,7 +168,9 @@ class DepthIntegrator:
         depth = check_depth(depth, intrinsics, negative=False)  # the hit pass checks the sign
         T = _pose_array(T_world_cam)
         nx, ny, nz = grid.size
-        if grid.num_voxels >= 2**31 - 1 or max(nx, ny, nz) > self._iota_limit:
+        # Voxel indices are int32, and those within a z-slab float32 (see fusion_kernels).
+        if (grid.num_voxels >= 2**31 - 1 or nx * ny >= 2**24
+                or max(nx, ny, nz) > self._iota_limit):
             raise ValueError(f'grid of {grid.size} voxels is larger than supported')
         res = grid.resolution
         # The pose's check, optical frame -> grid coordinates (G) and world -> optical frame

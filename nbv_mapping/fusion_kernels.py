@@ -122,14 +122,17 @@ def _row_span(bits, blocks):
     return lo, hi
 
 
-def _span_hits_kernel(check_range: bool):
+def _span_hits_kernel(check_range: bool, exact: bool):
     """The branch-free part of ``_stamp_hits`` for one row's span of n pixels (all slices
     from the span's first pixel; ``span_bits`` is ``span`` as uint32): copy the returns, put
     each pixel's voxel slot (or the spare slot) in ``slots``, and return (the count of returns,
     the least of bits - 0x80000001 as uint32, which lies below 0x7F7FFFFF exactly when the
     span holds a negative finite depth other than -0). With or without the range test (a
     constant of each compiled copy: the copy without it has none of its arithmetic, about
-    0.02 ms of a bench frame's 0.71).
+    0.02 ms of a bench frame's 0.71). The flat voxel index is computed in float32 (AVX2 has
+    no int64 multiply), which is exact below 2^24 voxels; with ``exact`` (for larger grids)
+    the index of the voxel within its z-slab is a float32 and the slab's offset an int32
+    product, about 0.03 ms per bench frame more.
 
     The tests run on the bits, as unsigned compares (integer vector code): LLVM turned the
     same tests on floats into a longer integer sequence of its own, and this loop is the
@@ -142,6 +145,7 @@ def _span_hits_kernel(check_range: bool):
                   t20, t23, g0, g1, g2, bb1, limit, nxf, nyf, nzf, dummy):
         zero = _F32(0.0)
         nxyf = nxf * nyf
+        nxy = np.int32(nxyf)
         one, largest = np.uint32(1), np.uint32(0x7F7FFFFF)
         first_negative = np.uint32(0x80000001)
         count = np.uint32(0)
@@ -165,16 +169,23 @@ def _span_hits_kernel(check_range: bool):
             if check_range:
                 # |ray (a, b, 1)|^2 = a^2 + b^2 + 1: the range test needs no rotation.
                 ok = ok & (d * d * (span_sq[u] + bb1) <= limit)
-            # The flat index in float32 (exact below 2^24 voxels): AVX2 has no int64
-            # multiply.
-            flat = np.floor(f0) + nxf * np.floor(f1) + nxyf * np.floor(f2)
-            slots[u] = np.int32(flat if ok else dummy)
+            if exact:
+                # The spare slot nx ny nz is (0, 0, nz).
+                xy = np.floor(f0) + nxf * np.floor(f1)
+                iz = np.floor(f2)
+                slots[u] = np.uint32(np.int32(xy if ok else zero)
+                                     + np.int32(iz if ok else nzf) * nxy)
+            else:
+                flat = np.floor(f0) + nxf * np.floor(f1) + nxyf * np.floor(f2)
+                slots[u] = np.int32(flat if ok else dummy)
         return count, low
     return span_hits
 
 
-_span_hits_ranged = _span_hits_kernel(True)
-_span_hits_in_range = _span_hits_kernel(False)
+_span_hits_ranged = _span_hits_kernel(True, False)
+_span_hits_in_range = _span_hits_kernel(False, False)
+_span_hits_ranged_exact = _span_hits_kernel(True, True)
+_span_hits_in_range_exact = _span_hits_kernel(False, True)
 
 
 @njit(cache=True, error_model='numpy')
@@ -196,12 +207,12 @@ def _grid_within_range(A, origin, res, nx, ny, nz, limit):
 
 
 @njit(cache=True, error_model='numpy', fastmath={'nsz', 'contract'})
-def _stamp_hits(depth, a_cols, a_sq, b_rows, T, nx, ny, nz, limit, check_range, stamps, stamp,
-                returns):
+def _stamp_hits(depth, a_cols, a_sq, b_rows, T, nx, ny, nz, limit, check_range, exact, stamps,
+                stamp, returns):
     """Stamp the voxel holding each return within range and copy the returns into ``returns``
     (H * W, no return -> 0: level 0 of the footprint pyramid); return (returns, negative
     finite depths seen). Without ``check_range`` (``_grid_within_range``) the range test is
-    left out.
+    left out; ``exact`` is needed for grids of 2^24 voxels or more (see _span_hits_kernel).
 
     ``T`` maps optical-frame points to grid coordinates (world, shifted to the grid origin and
     divided by the resolution), so a return's voxel is the floor of its coordinates. Each row
@@ -242,14 +253,23 @@ def _stamp_hits(depth, a_cols, a_sq, b_rows, T, nx, ny, nz, limit, check_range, 
         # Slices indexed from 0: the loop compiles to vector code (see the module docstring).
         span, span_out, span_a, span_sq = row[lo:hi], out[lo:hi], a_cols[lo:hi], a_sq[lo:hi]
         span_bits = bits[base + lo:base + hi]
-        if check_range:
+        n = hi - lo
+        if exact and check_range:
+            count, least = _span_hits_ranged_exact(span, span_bits, span_out, span_a, span_sq,
+                                                   slots, n, t00, t03, t10, t13, t20, t23, g0,
+                                                   g1, g2, bb1, limit, nxf, nyf, nzf, dummy)
+        elif exact:
+            count, least = _span_hits_in_range_exact(span, span_bits, span_out, span_a, span_sq,
+                                                     slots, n, t00, t03, t10, t13, t20, t23, g0,
+                                                     g1, g2, bb1, limit, nxf, nyf, nzf, dummy)
+        elif check_range:
             count, least = _span_hits_ranged(span, span_bits, span_out, span_a, span_sq, slots,
-                                             hi - lo, t00, t03, t10, t13, t20, t23, g0, g1, g2,
-                                             bb1, limit, nxf, nyf, nzf, dummy)
+                                             n, t00, t03, t10, t13, t20, t23, g0, g1, g2, bb1,
+                                             limit, nxf, nyf, nzf, dummy)
         else:
             count, least = _span_hits_in_range(span, span_bits, span_out, span_a, span_sq,
-                                               slots, hi - lo, t00, t03, t10, t13, t20, t23,
-                                               g0, g1, g2, bb1, limit, nxf, nyf, nzf, dummy)
+                                               slots, n, t00, t03, t10, t13, t20, t23, g0, g1,
+                                               g2, bb1, limit, nxf, nyf, nzf, dummy)
         valid += count
         low = least if least < low else low
         for u in range(hi - lo):
@@ -611,7 +631,7 @@ def fuse_frame(depth, a_cols, a_sq, b_rows, G, nx, ny, nz, hit_limit, stamps, st
     height, width = depth.shape
     in_range = _grid_within_range(A, origin, res, nx, ny, nz, limit)
     valid, negative = _stamp_hits(depth, a_cols, a_sq, b_rows, G, nx, ny, nz, hit_limit,
-                                  not in_range, stamps, stamp, lookup)
+                                  not in_range, nx * ny * nz >= 2**24, stamps, stamp, lookup)
     if negative or valid == 0:
         return valid, 0, 0, 0, negative
     hits, changed_h = _apply_hits(log_odds, stamps, stamp, l_hit, l_max)

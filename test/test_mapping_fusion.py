@@ -227,6 +227,29 @@ def test_each_return_voxel_gets_one_hit_and_nothing_else_a_hit():
     assert stats.misses == np.count_nonzero(grid.flat == MISS) > 0
 
 
+def test_grids_of_more_than_2_to_the_24_voxels_hit_the_voxel_of_each_return():
+    # 260^3 voxels: flat indices above 2^24 are not all float32 numbers, so the hit pass
+    # computes them in two parts there (before, about a fifth of the hits of this frame went to
+    # a neighbouring voxel).
+    n = 260
+    grid = VoxelGrid(np.zeros(3), (n, n, n), 0.01)
+    camera = CameraIntrinsics(64, 48, 40.0, 40.0, 31.5, 23.5)
+    T = look_at([1.3, 1.3, 4.0], [1.3, 1.3, 2.2])
+    depth = (1.2 + 0.5 * np.random.default_rng(0).random((48, 64))).astype(np.float32)
+    stats = integrate_depth(grid, depth, camera, T)
+    idx = grid.world_to_index(depth_to_points(depth, camera, T))
+    holding = set(grid.flat_index(idx[grid.contains_index(idx)]).tolist())
+    assert max(holding) > 2**24 + 10**5
+    hit = set(np.flatnonzero(grid.flat == HIT).tolist())
+    assert len(hit ^ holding) <= 2 and stats.hits == len(hit) > 1000
+
+
+def test_grids_with_a_z_slab_of_2_to_the_24_voxels_are_refused():
+    grid = VoxelGrid(np.zeros(3), (4096, 4096, 1), 0.01)
+    with pytest.raises(ValueError, match='larger than supported'):
+        integrate_depth(grid, flat_depth(0.65), COLUMN_CAMERA, down())
+
+
 @pytest.mark.parametrize('width', [160, 157])   # a whole number of skip blocks, and not
 def test_rows_with_no_return_ends_are_skipped_exactly(width):
     # The hit pass skips the ends of a row without a finite non-zero depth in blocks: every
