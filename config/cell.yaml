@@ -45,6 +45,7 @@
       position_tolerance: 0.005
       angle_tolerance_deg: 1.0
       settle_time: 0.2
+      resend_after: 1.0
     topics:
       depth_image: /{arm}/camera/depth/image_rect_raw
       camera_info: /{arm}/camera/depth/camera_info

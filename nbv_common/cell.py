@@ -188,6 +188,9 @@ CELL_SPECS: tuple[ParamSpec, ...] = (
               max=180.0),
     ParamSpec('arrival.settle_time', 0.2, 'Time within tolerance before an arm counts as '
               'arrived [s]', min=0.0, max=60.0),
+    ParamSpec('arrival.resend_after', 1.0, 'A target is sent again when its arm shows no '
+              'motion this long after it, then after twice as long, and so on [s]; 0: never',
+              min=0.0, max=60.0),
     ParamSpec('topics.depth_image', '/{arm}/camera/depth/image_rect_raw',
               'Depth image topic ({arm} is replaced by the arm name)'),
     ParamSpec('topics.camera_info', '/{arm}/camera/depth/camera_info', 'Camera info topic'),
@@ -246,6 +249,7 @@ class CellConfig:
     position_tolerance: float = 0.005
     angle_tolerance: float = math.radians(1.0)
     settle_time: float = 0.2
+    resend_after: float = 1.0
     topics: Mapping[str, str] = field(default_factory=dict)
 
     @property
@@ -335,7 +339,8 @@ class CellConfig:
             table_centre=np.asarray(get('candidates.target'), dtype=np.float64),
             position_tolerance=get('arrival.position_tolerance'),
             angle_tolerance=math.radians(get('arrival.angle_tolerance_deg')),
-            settle_time=get('arrival.settle_time'), topics=topics)
+            settle_time=get('arrival.settle_time'), resend_after=get('arrival.resend_after'),
+            topics=topics)
 
     @classmethod
     def from_yaml(cls, path: str | Path, node_name: str | None = None,

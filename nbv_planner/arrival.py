@@ -52,3 +52,60 @@ class ArrivalTracker:
             return 'no camera pose received'
         dt, da = self.last_distance
         return f'last seen {dt * 1000:.1f} mm and {np.degrees(da):.2f} deg from the target'
+
+
+@dataclass
+class ResponseWatch:
+    """Whether an arm has shown that its target reached it, and when to send the target again.
+
+    Targets travel on a reliable but volatile topic with no answer. A sample written to a
+    reader that the writer has matched can still be lost while the reader has not matched
+    the writer yet (Fast DDS issues #2641 and #3009; its pull request #532 explains the
+    handshake): most likely right after an arm driver (re)starts, when the dispatcher sends
+    it the target at once. The only sign that a target arrived is the arm itself: it moves,
+    or it already stands at the target. When neither shows ``delay`` [s] after a send, the target is
+    due again; each send doubles the delay (up to ``max_delay``). ``delay`` 0 never sends
+    again.
+
+    Attributes:
+        target: (4, 4) float64 T_world_cam; position_tolerance [m] and angle_tolerance [rad]
+            tell motion from standing still (and standing at the target), as for arrival.
+        sent_at: [s] when the target was last sent.
+    """
+
+    target: np.ndarray
+    position_tolerance: float
+    angle_tolerance: float
+    sent_at: float
+    delay: float = 1.0
+    max_delay: float = 8.0
+    sends: int = 1
+    responded: bool = False
+    reference: np.ndarray | None = None   # the first pose seen after the last send
+
+    def update(self, T_world_cam: np.ndarray, received_at: float) -> None:
+        """Feed a camera pose and when it was received [s] (poses from before the last send
+        are ignored: an arm may have stood still until then)."""
+        if self.responded or received_at < self.sent_at:
+            return
+        if self._within(self.target, T_world_cam):
+            self.responded = True
+        elif self.reference is None:
+            self.reference = T_world_cam
+        elif not self._within(self.reference, T_world_cam):
+            self.responded = True
+
+    def due(self, now: float) -> bool:
+        """Whether the target should be sent again at ``now`` [s]."""
+        return not self.responded and self.delay > 0 and now - self.sent_at >= self.delay
+
+    def resent(self, now: float) -> None:
+        """Record that the target was sent again at ``now`` [s]."""
+        self.sent_at = now
+        self.sends += 1
+        self.delay = min(2.0 * self.delay, self.max_delay)
+        self.reference = None
+
+    def _within(self, a: np.ndarray, b: np.ndarray) -> bool:
+        dt, da = pose_distance(a, b)
+        return dt <= self.position_tolerance and da <= self.angle_tolerance

@@ -18,7 +18,7 @@ from rclpy.task import Future
 from nbv_common.cell import CellConfig
 from nbv_common.qos import POSE_QOS, TARGET_QOS
 from nbv_mapping.convert import matrix_to_pose_msg, pose_msg_to_matrix, ConversionError
-from nbv_planner.arrival import ArrivalTracker
+from nbv_planner.arrival import ArrivalTracker, ResponseWatch
 
 
 @dataclass(frozen=True)
@@ -42,6 +42,10 @@ class Dispatcher:
         self._lock = threading.Lock()
         self._poses: dict[str, tuple[np.ndarray, float]] = {}
         self._targets = {}
+        # Timers of finished dispatches, cancelled in their own callback and destroyed by the
+        # next send: destroyed at once, a tick that another executor thread had already
+        # taken fails ("cannot use Destroyable because destruction was requested").
+        self._spent: list = []
         for arm in cell.arm_names:
             self._targets[arm] = node.create_publisher(
                 PoseStamped, cell.topic('target_pose', arm), TARGET_QOS)
@@ -71,41 +75,75 @@ class Dispatcher:
         """Publish each arm's target; the Future resolves to a DispatchOutcome, never hangs.
 
         Waits (within ``timeout`` [s]) for each target topic to have a subscriber before
-        publishing, since a target published to nobody is lost (keep-last 1, volatile).
+        publishing, since a target published to nobody is lost (keep-last 1, volatile). A
+        target whose arm shows no motion ``cell.resend_after`` [s] after it is sent again
+        (see :class:`~nbv_planner.arrival.ResponseWatch`), and so is a target for a new reader
+        of the topic (an arm driver that restarted lost the target it had).
         """
+        for timer in self._spent:
+            self._node.destroy_timer(timer)
+        self._spent.clear()
         future = Future()
         trackers = {arm: ArrivalTracker(np.asarray(T), self._cell.position_tolerance,
                                         self._cell.angle_tolerance, self._cell.settle_time)
                     for arm, T in targets.items()}
         published: dict[str, int] = {}   # arm -> target readers when last sent
+        watches: dict[str, ResponseWatch] = {}
         start = self._now()
         state = {'timer': None}
+        # The timer's group may be reentrant (the executive's is): on a multi-threaded
+        # executor a check can then start while the last one still runs, and two would each
+        # send the same target again. One runs at a time; a tick that finds one running skips.
+        running = threading.Lock()
 
         def finish(outcome: DispatchOutcome) -> None:
             if state['timer'] is not None:
                 state['timer'].cancel()
-                self._node.destroy_timer(state['timer'])
+                self._spent.append(state['timer'])
                 state['timer'] = None
             if not future.done():
                 future.set_result(outcome)
 
+        def publish(arm: str, T: np.ndarray) -> None:
+            msg = PoseStamped()
+            msg.header.frame_id = self._cell.world_frame
+            msg.header.stamp = self._node.get_clock().now().to_msg()
+            msg.pose = matrix_to_pose_msg(T)
+            self._targets[arm].publish(msg)
+
         def check() -> None:
+            if not running.acquire(blocking=False):
+                return
+            try:
+                checked()
+            finally:
+                running.release()
+
+        def checked() -> None:
             if future.done():
                 return
             now = self._now()
             for arm, T in targets.items():
                 readers = self._targets[arm].get_subscription_count()
-                # A target is sent again when a new reader appears: an arm driver that
-                # restarted lost the target it had (keep-last 1, volatile).
+                watch = watches.get(arm)
                 if readers > published.get(arm, 0):
-                    msg = PoseStamped()
-                    msg.header.frame_id = self._cell.world_frame
-                    msg.header.stamp = self._node.get_clock().now().to_msg()
-                    msg.pose = matrix_to_pose_msg(T)
-                    self._targets[arm].publish(msg)
+                    publish(arm, T)
                     published[arm] = readers
+                    # A new reader starts its own wait for a response.
+                    watches[arm] = ResponseWatch(
+                        np.asarray(T), self._cell.position_tolerance,
+                        self._cell.angle_tolerance, now, self._cell.resend_after,
+                        sends=1 if watch is None else watch.sends + 1)
                 elif arm in published and readers < published[arm]:
                     published[arm] = readers    # one left: the next newcomer is sent it
+                elif watch is not None and watch.due(now):
+                    publish(arm, T)
+                    self._node.get_logger().warning(
+                        f'arm {arm}: no motion {now - watch.sent_at:.1f} s after its target '
+                        f'was sent: sending it again (send {watch.sends + 1}); a target '
+                        'written while the arm driver is still matching our publisher can be '
+                        'lost')
+                    watch.resent(now)
             all_arrived = True
             for arm, tracker in trackers.items():
                 with self._lock:
@@ -114,6 +152,7 @@ class Dispatcher:
                 # standing at its target must still be seen there, settled.
                 if arm in published and entry is not None and entry[1] >= start:
                     tracker.update(entry[0], entry[1])
+                    watches[arm].update(entry[0], entry[1])
                 if not tracker.arrived(now):
                     all_arrived = False
             if all_arrived:
@@ -125,7 +164,9 @@ class Dispatcher:
                         if arm not in published:
                             why = f'nobody subscribes to {self._cell.topic("target_pose", arm)}'
                         else:
-                            why = tracker.describe()
+                            sends = watches[arm].sends
+                            why = tracker.describe() + (f'; target sent {sends} times'
+                                                        if sends > 1 else '')
                         finish(DispatchOutcome(
                             False, f'arm {arm} did not arrive within {timeout:g} s ({why})',
                             arm))

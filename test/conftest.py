@@ -221,6 +221,7 @@ class RosClient:
         self.node = rclpy.create_node(f'test_client_{os.getpid()}', context=self.context)
         self.executor = MultiThreadedExecutor(num_threads=4, context=self.context)
         self.executor.add_node(self.node)
+        self._extra_nodes = []
         self._thread = threading.Thread(target=self._spin, daemon=True)
         self._thread.start()
 
@@ -246,6 +247,15 @@ class RosClient:
         wait_for(future.done, timeout, what=f'a response from {client.srv_name}')
         return future.result()
 
+    def add_node(self, name: str):
+        """Another node in this process, spun with the client's; destroyed by ``close``."""
+        import rclpy
+
+        node = rclpy.create_node(name, context=self.context)
+        self._extra_nodes.append(node)
+        self.executor.add_node(node)
+        return node
+
     def node_names(self) -> list[str]:
         return self.node.get_node_names()
 
@@ -260,6 +270,8 @@ class RosClient:
         # retrieved" at exit).
         self.executor.shutdown(timeout_sec=2.0)
         self._thread.join(timeout=5.0)
+        for node in self._extra_nodes:
+            node.destroy_node()
         self.node.destroy_node()
         rclpy.try_shutdown(context=self.context)
 
