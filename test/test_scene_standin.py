@@ -1,6 +1,7 @@
 """The arm-and-camera stand-in: its motion model, and the node serving the bundled scene bag."""
 import math
 import threading
+import time
 
 import numpy as np
 import pytest
@@ -125,11 +126,25 @@ class _Watch:
         with self.lock:
             return list(self.poses), list(self.images)
 
-    def send(self, T: np.ndarray) -> None:
-        # A volatile target published before discovery matched it would be lost.
+    def send(self, T: np.ndarray, taken) -> None:
+        """Publish target T until ``taken()`` (the stand-in's log says it got it): a target
+        written while the stand-in's subscription is still matching our publisher can be lost
+        even once the publisher counts it (as the dispatcher knows: ResponseWatch)."""
         wait_for(lambda: self.target.get_subscription_count() > 0, 10,
                  what='the stand-in subscribed to the target topic')
-        self.target.publish(self.msgs.pose_stamped(0, T))
+        sends = 0
+        deadline = time.monotonic() + 10.0
+        while True:
+            self.target.publish(self.msgs.pose_stamped(0, T))
+            sends += 1
+            try:
+                wait_for(taken, min(2.0, max(0.0, deadline - time.monotonic())),
+                         what='the stand-in to take the target')
+                return
+            except AssertionError:
+                if time.monotonic() >= deadline:
+                    raise AssertionError(f'the stand-in did not take the target, sent {sends} '
+                                         'times in 10 s') from None
 
 
 def _index_of(T, candidates) -> int | None:
@@ -194,7 +209,7 @@ def test_standin_serves_the_recorded_frame_of_each_commanded_pose(node_process, 
     assert frames_at(2, 4, all_recorded=True) == {0, 1}   # cycles the pose's recorded frames
 
     before = len(watch.snapshot()[0])
-    watch.send(left.candidates[7])
+    watch.send(left.candidates[7], lambda: 'left: moving from pose 2 to 7' in proc.log())
     wait_for(lambda: any(_index_of(T, left.candidates) == 7
                          for _, T in watch.snapshot()[0][before:]), 10, what='arrival at 7')
     poses, images = watch.snapshot()
@@ -211,10 +226,9 @@ def test_standin_serves_the_recorded_frame_of_each_commanded_pose(node_process, 
     off = left.candidates[7].copy()
     off[:3, 3] += (0.0, 0.0, 0.03)
     mark = len(watch.snapshot()[0])     # the arm is at 7: its frames came from there
-    watch.send(off)
     target = ', '.join(f'{v:.4f}' for v in off[:3, 3])
-    wait_for(lambda: f'no recorded pose within tolerance of the target at ({target})'
-             in proc.log(), 10, what='the refusal')
+    watch.send(off, lambda: f'no recorded pose within tolerance of the target at ({target})'
+               in proc.log())
     assert frames_at(7, 3, after=arrived)
     after = watch.snapshot()[0][mark:]
     assert after and all(_index_of(T, left.candidates) == 7 for _, T in after)
