@@ -11,7 +11,7 @@ import threading
 
 import numpy as np
 from geometry_msgs.msg import PoseStamped
-from rclpy.callback_groups import CallbackGroup
+from rclpy.callback_groups import CallbackGroup, MutuallyExclusiveCallbackGroup
 from rclpy.node import Node
 from rclpy.task import Future
 
@@ -46,6 +46,11 @@ class Dispatcher:
         # next send: destroyed at once, a tick that another executor thread had already
         # taken fails ("cannot use Destroyable because destruction was requested").
         self._spent: list = []
+        # The checks run in a group of their own, one at a time: in the caller's group, if
+        # reentrant (the executive's is), a multi-threaded executor ran several at once (each
+        # sent the same target again) and, told to skip, re-dispatched the timer in a busy
+        # loop (0.85 of a core during a dispatch, against 0.19).
+        self._check_group = MutuallyExclusiveCallbackGroup()
         for arm in cell.arm_names:
             self._targets[arm] = node.create_publisher(
                 PoseStamped, cell.topic('target_pose', arm), TARGET_QOS)
@@ -91,10 +96,6 @@ class Dispatcher:
         watches: dict[str, ResponseWatch] = {}
         start = self._now()
         state = {'timer': None}
-        # The timer's group may be reentrant (the executive's is): on a multi-threaded
-        # executor a check can then start while the last one still runs, and two would each
-        # send the same target again. One runs at a time; a tick that finds one running skips.
-        running = threading.Lock()
 
         def finish(outcome: DispatchOutcome) -> None:
             if state['timer'] is not None:
@@ -112,14 +113,6 @@ class Dispatcher:
             self._targets[arm].publish(msg)
 
         def check() -> None:
-            if not running.acquire(blocking=False):
-                return
-            try:
-                checked()
-            finally:
-                running.release()
-
-        def checked() -> None:
             if future.done():
                 return
             now = self._now()
@@ -173,5 +166,5 @@ class Dispatcher:
                         return
 
         state['timer'] = self._node.create_timer(self.CHECK_PERIOD, check,
-                                                 callback_group=self._group)
+                                                 callback_group=self._check_group)
         return future
