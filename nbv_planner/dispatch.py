@@ -46,10 +46,10 @@ class Dispatcher:
         # next send: destroyed at once, a tick that another executor thread had already
         # taken fails ("cannot use Destroyable because destruction was requested").
         self._spent: list = []
-        # The checks run in a group of their own, one at a time: in the caller's group, if
-        # reentrant (the executive's is), a multi-threaded executor ran several at once (each
-        # sent the same target again) and, told to skip, re-dispatched the timer in a busy
-        # loop (0.85 of a core during a dispatch, against 0.19).
+        # The checks run in a group of their own, one at a time while the executive's
+        # coroutine awaits the dispatch: in the caller's group, if reentrant (the
+        # executive's is), a multi-threaded executor ran several at once, and each sent the
+        # same target again.
         self._check_group = MutuallyExclusiveCallbackGroup()
         for arm in cell.arm_names:
             self._targets[arm] = node.create_publisher(
