@@ -5,15 +5,12 @@ import sys
 from typing import Callable, Sequence
 
 import rclpy
-from rclpy.executors import (
-    ExternalShutdownException,
-    MultiThreadedExecutor,
-    SingleThreadedExecutor,
-)
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 
 from nbv_config.cell import ParameterError
 from nbv_ros.dds import use_cell_profile
+from nbv_ros.executors import PoolExecutor
 
 # Exit status of a node that refused its parameters: launchers tell it from a crash.
 EXIT_BAD_PARAMETERS = 2
@@ -23,7 +20,8 @@ def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None,
              threads: int = 4) -> int:
     """Init rclpy, build the node, spin it until shutdown; return the process exit status.
 
-    ``threads`` > 1 spins a MultiThreadedExecutor (for nodes whose callbacks compute for long
+    ``threads`` > 1 spins a :class:`~nbv_ros.executors.PoolExecutor` (rclpy's
+    MultiThreadedExecutor without its busy loop; for nodes whose callbacks compute for long
     while others must still run); 1 a SingleThreadedExecutor, which costs far less CPU per
     message.
 
@@ -38,7 +36,7 @@ def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None,
     try:
         node = factory()
         executor = (SingleThreadedExecutor() if threads == 1
-                    else MultiThreadedExecutor(num_threads=threads))
+                    else PoolExecutor(num_threads=threads))
         executor.add_node(node)
         try:
             executor.spin()

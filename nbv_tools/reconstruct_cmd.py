@@ -47,7 +47,6 @@ def run(args) -> int:
     from geometry_msgs.msg import PoseArray
     import rclpy
     from rclpy.action import ActionClient
-    from rclpy.executors import MultiThreadedExecutor
     from sensor_msgs.msg import JointState
 
     from nbv_config.cell import CellConfig, ParameterError, default_config_path
@@ -58,6 +57,7 @@ def run(args) -> int:
     from nbv_planner.requests import BadRequest, PlanStatus, check_criterion, check_strategy
     from nbv_ros import convert
     from nbv_ros.dds import use_cell_profile
+    from nbv_ros.executors import PoolExecutor
     from nbv_ros.qos import LATCHED_QOS, POSE_QOS
     from nbv_tools.figures import plot_curves, plot_reconstruction
 
@@ -113,7 +113,7 @@ def run(args) -> int:
                                  POSE_QOS)
     latest['models'] = models
     client = ActionClient(node, Reconstruct, names.RECONSTRUCT_ACTION)
-    executor = MultiThreadedExecutor(num_threads=2)
+    executor = PoolExecutor(num_threads=2)
     executor.add_node(node)
     spinner = threading.Thread(target=executor.spin, daemon=True)
     spinner.start()

@@ -233,12 +233,13 @@ class RosClient:
 
     def __init__(self, domain_id: int) -> None:
         import rclpy
-        from rclpy.executors import MultiThreadedExecutor
+
+        from nbv_ros.executors import PoolExecutor
 
         self.context = rclpy.Context()
         rclpy.init(context=self.context, domain_id=domain_id)
         self.node = rclpy.create_node(f'test_client_{os.getpid()}', context=self.context)
-        self.executor = MultiThreadedExecutor(num_threads=4, context=self.context)
+        self.executor = PoolExecutor(num_threads=4, context=self.context)
         self.executor.add_node(self.node)
         self._extra_nodes = []
         self._thread = threading.Thread(target=self._spin, daemon=True)
