@@ -30,7 +30,7 @@ class Handed:
         return self.script.pop(0), None, None
 
 
-@pytest.mark.filterwarnings("ignore:MultiThreadedExecutor is used with a single thread")
+@pytest.mark.filterwarnings('ignore:MultiThreadedExecutor is used with a single thread')
 def test_a_task_still_in_the_queue_is_not_queued_again_and_one_that_ran_is(context):
     executor = PoolExecutor(num_threads=2, context=context)
     gate = threading.Event()
