@@ -1,11 +1,16 @@
 """The one ``main()`` shape of every node of the cell (jazzy: rclpy.init is no context manager)."""
 from __future__ import annotations
 
+import os
 import sys
 from typing import Callable, Sequence
 
 import rclpy
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import (
+    ExternalShutdownException,
+    MultiThreadedExecutor,
+    SingleThreadedExecutor,
+)
 from rclpy.node import Node
 
 from nbv_config.cell import ParameterError
@@ -23,7 +28,8 @@ def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None,
     ``threads`` > 1 spins a :class:`~nbv_ros.executors.PoolExecutor` (rclpy's
     MultiThreadedExecutor without its busy loop; for nodes whose callbacks compute for long
     while others must still run); 1 a SingleThreadedExecutor, which costs far less CPU per
-    message.
+    message. ``NBV_EXECUTOR=rclpy`` in the environment spins rclpy's own MultiThreadedExecutor
+    instead (`nbv bench idle` measures both; for wheels that have rclpy's fix).
 
     A ParameterError from the node's constructor is logged as fatal and exits with status 2.
     The cell's DDS transport profile applies unless the user configured DDS
@@ -35,8 +41,12 @@ def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None,
     status = 0
     try:
         node = factory()
-        executor = (SingleThreadedExecutor() if threads == 1
-                    else PoolExecutor(num_threads=threads))
+        if threads == 1:
+            executor = SingleThreadedExecutor()
+        elif os.environ.get('NBV_EXECUTOR') == 'rclpy':
+            executor = MultiThreadedExecutor(num_threads=threads)
+        else:
+            executor = PoolExecutor(num_threads=threads)
         executor.add_node(node)
         try:
             executor.spin()

@@ -1,9 +1,12 @@
-"""`nbv bench mapping|plan|delivery`: speed and agreement figures, each against its reference."""
+"""`nbv bench mapping|plan|delivery|idle`: speed, agreement and CPU figures, each against
+its reference.
+"""
 from __future__ import annotations
 
 from nbv_tools.cli import register_modules
 
-BENCH_MODULES = ('nbv_tools.bench_mapping', 'nbv_tools.bench_plan', 'nbv_tools.bench_delivery')
+BENCH_MODULES = ('nbv_tools.bench_mapping', 'nbv_tools.bench_plan', 'nbv_tools.bench_delivery',
+                 'nbv_tools.bench_idle')
 
 
 def register(subparsers) -> None:
