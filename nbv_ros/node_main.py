@@ -16,6 +16,7 @@ from rclpy.node import Node
 from nbv_config.cell import ParameterError
 from nbv_ros.dds import use_cell_profile
 from nbv_ros.executors import PoolExecutor
+from nbv_ros.shm import remove_stale_segments
 
 # Exit status of a node that refused its parameters: launchers tell it from a crash.
 EXIT_BAD_PARAMETERS = 2
@@ -31,16 +32,27 @@ def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None,
     message. ``NBV_EXECUTOR=rclpy`` in the environment spins rclpy's own MultiThreadedExecutor
     instead (`nbv bench idle` measures both; for wheels that have rclpy's fix).
 
+    Fast DDS shared-memory segments of dead processes are removed first
+    (:func:`nbv_ros.shm.remove_stale_segments`).
+
     A ParameterError from the node's constructor is logged as fatal and exits with status 2.
     The cell's DDS transport profile applies unless the user configured DDS
     (:func:`nbv_ros.dds.use_cell_profile`).
     """
     use_cell_profile()
+    # Before this process's own participant exists: what killed processes left in /dev/shm.
+    cleanup = (remove_stale_segments()
+               if os.environ.get('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp').startswith(
+                   'rmw_fastrtps') else None)
     rclpy.init(args=args)
     node = None
     status = 0
     try:
         node = factory()
+        if cleanup is not None and cleanup.removed:
+            node.get_logger().info(
+                f'removed {len(cleanup.removed)} Fast DDS shared-memory segments of dead '
+                f'processes from /dev/shm ({cleanup.freed_bytes / 2**20:.1f} MiB)')
         if threads == 1:
             executor = SingleThreadedExecutor()
         elif os.environ.get('NBV_EXECUTOR') == 'rclpy':
