@@ -13,7 +13,12 @@
     receiver is busy, and one lost 64 KB datagram loses the whole frame (161 of 400 lost in
     20 s; none with this profile). The kernel caps the buffers at net.core.rmem_max and
     net.core.wmem_max: raise those to at least 4194304 on a cell's hosts.
-  Discovery is untouched: ROS_AUTOMATIC_DISCOVERY_RANGE still decides who meets whom.
+  Discovery: ROS_AUTOMATIC_DISCOVERY_RANGE still decides who meets whom. The participant lease
+  is 1.5 s, announced every 0.25 s (Fast DDS's defaults: 20 s and 3 s), so that a node killed
+  with kill -9 leaves the graph within 1.5 s and the nodes and clients that depend on it say so
+  within 2 s (measured here: 19.5-19.8 s to notice a killed publisher with the defaults,
+  1.33-1.41 s with 1.5 s); six announcements in a row must be lost before a live participant is
+  dropped.
 -->
 <profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
   <transport_descriptors>
@@ -38,6 +43,12 @@
         <transport_id>nbv_udp</transport_id>
       </userTransports>
       <useBuiltinTransports>false</useBuiltinTransports>
+      <builtin>
+        <discovery_config>
+          <leaseDuration><sec>1</sec><nanosec>500000000</nanosec></leaseDuration>
+          <leaseAnnouncement><sec>0</sec><nanosec>250000000</nanosec></leaseAnnouncement>
+        </discovery_config>
+      </builtin>
     </rtps>
   </participant>
 </profiles>

@@ -21,10 +21,11 @@ from dataclasses import dataclass, field
 import threading
 import time
 
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseArray
 import numpy as np
 from rclpy.action import ActionServer, CancelResponse, GoalResponse
-from rclpy.callback_groups import ReentrantCallbackGroup
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
 from rclpy.node import Node
 from rclpy.task import Future
 from sensor_msgs.msg import PointCloud2
@@ -52,6 +53,9 @@ from nbv_ros.dispatch import Dispatcher, KinematicArms
 from nbv_ros.node_main import main_with
 from nbv_ros.params import load_parameters
 from nbv_ros.qos import LATCHED_QOS, SERVICE_QOS
+from nbv_ros.server_watch import ServerWatch
+
+WATCH_PERIOD = 0.1  # [s] how often the servers of the watched services are looked up
 
 NODE_SPECS = (
     ParamSpec('max_views', 100, 'Largest T a goal may ask for', min=1, max=10000),
@@ -74,6 +78,9 @@ NODE_SPECS = (
               'each trial of the paper does; false continues the map there is'),
     ParamSpec('save_map', True, 'Save the map through /nbv/save_map when a goal ends'),
     ParamSpec('map_name_prefix', 'reconstruction', 'Saved maps are named PREFIX-<seconds>'),
+    ParamSpec('node_gone_timeout', 10.0, 'How long a step waits for a node that left the '
+              'graph (its service has no server) to come back, e.g. respawned, before the '
+              'goal fails naming it [s]', min=0.0, max=3600.0),
     ParamSpec('guard_replans', 5, 'On a kinematic cell: plans asked again, each without one '
               'more pose whose move would collide, before a view fails', min=0, max=100),
 )
@@ -136,12 +143,64 @@ class ExecutiveNode(Node):
                 PoseArray, self.cell.topic('candidates', arm),
                 lambda msg, arm=arm: self._on_candidates(arm, msg), LATCHED_QOS,
                 callback_group=self._group)
+        # The nodes behind the services, watched all the time: a node killed with kill -9 is
+        # logged and shown in /diagnostics within the participant lease (1.5 s with the
+        # cell's profile), and a step awaiting it fails after node_gone_timeout.
+        self._watched = (self._plan, self._capture)
+        self._watch = ServerWatch([c.srv_name for c in self._watched])
+        self._watch_lock = threading.Lock()
+        self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        self._diag_sent = 0.0
+        self.create_timer(WATCH_PERIOD, self._watch_servers,
+                          callback_group=MutuallyExclusiveCallbackGroup())
         self._server = ActionServer(
             self, Reconstruct, names.RECONSTRUCT_ACTION, execute_callback=self._execute,
             goal_callback=self._on_goal, cancel_callback=lambda _goal: CancelResponse.ACCEPT,
             callback_group=self._group)
         self.get_logger().info(
             f"executive ready for arms {', '.join(self.cell.arm_names)} on /nbv/reconstruct")
+
+    # ---- the nodes it depends on ---------------------------------------------------------
+    def _watch_servers(self) -> None:
+        now = time.monotonic()
+        servers = {c.srv_name: tuple(self._servers(c).values()) for c in self._watched}
+        with self._watch_lock:
+            notes = self._watch.update(now, servers)
+            status = self._watch.status()
+        for note in notes:
+            if ' is gone' in note:
+                self.get_logger().warning(note)
+            else:
+                self.get_logger().info(note)
+        if notes or now - self._diag_sent >= 1.0:
+            self._diag_sent = now
+            gone = [s for s, v in status.items() if v.startswith('gone')]
+            self._diag_pub.publish(DiagnosticArray(status=[DiagnosticStatus(
+                level=DiagnosticStatus.WARN if gone else DiagnosticStatus.OK,
+                name='executive_node: servers', hardware_id='nbv_cell',
+                message=('gone: ' + ', '.join(f'{s} {status[s][5:]}' for s in gone)
+                         if gone else 'ok'),
+                values=[KeyValue(key=k, value=v) for k, v in status.items()])]))
+
+    def _lost(self, client, lost: list) -> bool:
+        """Whether ``client``'s (watched) service has had no server for node_gone_timeout;
+        if so, (node, seconds) goes to ``lost``.
+        """
+        if client not in self._watched:
+            return False
+        with self._watch_lock:
+            gone = self._watch.gone(client.srv_name, time.monotonic())
+        if gone is None or gone[1] < self.params['node_gone_timeout']:
+            return False
+        lost.append(gone)
+        return True
+
+    @staticmethod
+    def _raise_if_lost(client, lost: list, step: str) -> None:
+        if lost:
+            node, since = lost[0]
+            raise StepFailed(f'{step}: {node} is gone ({client.srv_name} has had no server '
+                             f'for {since:.1f} s)')
 
     # ---- subscriptions ---------------------------------------------------------------
     def _on_map(self, msg: VoxelMap) -> None:
@@ -395,6 +454,10 @@ class ExecutiveNode(Node):
             if response.success and response.map_revision >= needed:
                 break
             waiting = response.success or response.status in WAIT_STATUSES
+            lost: list = []
+            if not response.success and waiting and self._lost(self._capture, lost):
+                # STALE_MAP or NO_MAP while the mapping node is gone: say which node.
+                self._raise_if_lost(self._capture, lost, f'plan ({response.message})')
             if not waiting or time.monotonic() >= deadline:
                 why = (response.message if not response.success else
                        f'the planner still has map revision {response.map_revision}, not '
@@ -450,13 +513,23 @@ class ExecutiveNode(Node):
     async def _call(self, client, request, timeout: float, step: str):
         """Call a service; ask again (with a fresh ``timeout`` [s]) if a new server appears.
 
-        A server killed with our request in hand never answers, and DDS keeps it listed for
-        its participant's lease (Fast DDS: 20 s). A respawned server shows up as a new request
-        reader: the request goes to it. Every request we send is idempotent (plan, capture the
-        next frames, reset, save), so a second copy at a live server does no harm.
+        A server killed with our request in hand never answers; DDS drops it from the graph
+        when its participant's lease runs out (1.5 s with the cell's profile). A respawned
+        server shows up as a new request reader: the request goes to it. Every request we send
+        is idempotent (plan, capture the next frames, reset, save), so a second copy at a live
+        server does no harm. A watched service (plan, capture) left without any server for
+        ``node_gone_timeout`` [s] fails the step naming the node that served it.
         """
-        await self._until(client.service_is_ready, timeout, f'{step}: service {client.srv_name}')
-        servers = self._servers(client)
+        lost: list = []
+
+        def ready() -> bool:
+            if client.service_is_ready():
+                return True
+            return self._lost(client, lost)
+
+        await self._until(ready, timeout, f'{step}: service {client.srv_name}')
+        self._raise_if_lost(client, lost, step)
+        servers = set(self._servers(client))
         while True:
             future = client.call_async(request)
             new: set = set()
@@ -464,8 +537,8 @@ class ExecutiveNode(Node):
             def settled() -> bool:
                 if future.done():
                     return True
-                new.update(self._servers(client) - servers)
-                return bool(new)
+                new.update(set(self._servers(client)) - servers)
+                return bool(new) or self._lost(client, lost)
 
             try:
                 await self._until(settled, timeout, step)
@@ -474,16 +547,21 @@ class ExecutiveNode(Node):
                 raise StepFailed(f'{step}: no answer within {timeout:g} s') from None
             if future.done():
                 return future.result()
+            if lost:
+                client.remove_pending_request(future)
+                self._raise_if_lost(client, lost, step)
             client.remove_pending_request(future)
             servers |= new
             self.get_logger().warning(f'{step}: a new {client.srv_name} server appeared (a '
                                       'restart?); asking it')
 
-    def _servers(self, client) -> set:
-        """GIDs of the request readers of ``client``'s service: one per server."""
+    def _servers(self, client) -> dict[bytes, str]:
+        """The request readers of ``client``'s service, one per server: GID -> the server's
+        node name.
+        """
         infos = self.get_subscriptions_info_by_topic(f'rq{client.srv_name}Request',
                                                      no_mangle=True)
-        return {bytes(i.endpoint_gid) for i in infos}
+        return {bytes(i.endpoint_gid): i.node_name for i in infos}
 
     async def _pause(self, seconds: float) -> None:
         """Yield to the executor for ``seconds`` without blocking it."""

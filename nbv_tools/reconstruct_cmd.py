@@ -231,8 +231,9 @@ def _hint(result, plan_status, capture_srv) -> str:
 
 
 # A server counts as vanished once it has been unreachable this long [s]: discovery may drop
-# a live server for a moment, a dead one stays gone.
-VANISHED_AFTER = 1.0
+# a live server for a moment, a dead one stays gone. With the cell's profile a killed
+# executive leaves the graph within its 1.5 s lease, so it is noticed within 2 s.
+VANISHED_AFTER = 0.3
 FEEDBACK_TOPIC = names.RECONSTRUCT_FEEDBACK_TOPIC
 
 
@@ -247,9 +248,10 @@ def _wait_result(future, node, client, servers: set, timeout: float) -> str:
 
     ``servers`` holds the feedback publishers present when the goal was accepted: the server
     that holds the goal is among them. A killed executive never answers; DDS drops its
-    endpoints once the dead participant's lease runs out (Fast DDS: 20 s by default). A
-    respawned executive brings new endpoints but does not know the goal, so the test is that
-    every server of the acceptance moment is gone, not that some server is there.
+    endpoints once the dead participant's lease runs out (1.5 s with the cell's profile,
+    config/fastdds.xml; Fast DDS's default is 20 s). A respawned executive brings new
+    endpoints but does not know the goal, so the test is that every server of the acceptance
+    moment is gone, not that some server is there.
     """
     deadline = time.monotonic() + timeout
     gone_since = None
