@@ -53,7 +53,28 @@ def register_modules(subparsers, names) -> None:
         importlib.import_module(name).register(subparsers)
 
 
+# Options whose value may start with '-' (a list of numbers such as -1,-0.5,0,1,0.5,1), which
+# argparse would take for an option: joined to their value before parsing.
+SIGNED_LIST_OPTIONS = ('--workspace',)
+
+
+def join_signed_lists(argv: Sequence[str]) -> list[str]:
+    """``['--workspace', '-1,0']`` -> ``['--workspace=-1,0']``; other arguments unchanged."""
+    out: list[str] = []
+    i = 0
+    while i < len(argv):
+        if (argv[i] in SIGNED_LIST_OPTIONS and i + 1 < len(argv)
+                and argv[i + 1].startswith('-') and ',' in argv[i + 1]):
+            out.append(f'{argv[i]}={argv[i + 1]}')
+            i += 2
+            continue
+        out.append(argv[i])
+        i += 1
+    return out
+
+
 def main(argv: Sequence[str] | None = None) -> int:
+    argv = join_signed_lists(sys.argv[1:] if argv is None else argv)
     parser = build_parser(argv)
     args = parser.parse_args(argv)
     try:
