@@ -114,7 +114,9 @@ class DepthIntegrator:
         """
         key = (sm, res)   # (compared item by item, identity first: cheap for the same grid)
         if key != self._sensing_key:
-            limit = self.max_range ** 2 if self.max_range > 0 else np.inf
+            # A product, not ** 2: a range past 1.3e154 m squares to inf (unlimited), where
+            # float ** would raise OverflowError.
+            limit = self.max_range * self.max_range if self.max_range > 0 else np.inf
             self._sensing = Sensing(*(np.float32(v) for v in (sm.l_hit, sm.l_max, sm.l_miss,
                                                               sm.l_min)),
                                     np.float32(min(limit, 3.0e38)), limit, self.miss_margin,
