@@ -368,7 +368,9 @@ def sparse_from_dense(rows: np.ndarray, criterion: str = 'oa') -> SparseViews:
     if rows.ndim != 2 or not np.all(np.isfinite(rows)) or np.any(rows < 0.0):
         raise ValueError(f'rows must be a finite non-negative (V, N) array, got shape '
                          f'{rows.shape}')
-    keep = rows >= MIN_INFORMATION
+    # Compared in float64, as voxel_information's kernel compares: in float32 the threshold
+    # would round down to float32(MIN_INFORMATION) < MIN_INFORMATION and keep that value.
+    keep = rows.astype(np.float64) >= MIN_INFORMATION
     offsets = np.zeros(rows.shape[0] + 1, dtype=np.int64)
     np.cumsum(keep.sum(axis=1), out=offsets[1:])
     indices = np.nonzero(keep)[1].astype(np.int32)
