@@ -249,3 +249,22 @@ def test_each_refused_candidate_entry_says_why():
     with pytest.raises(ValueError, match='^spacing needs at least two positions$'):
         spacing([[0.0, 0.0, 0.0]])
     np.testing.assert_allclose(spacing([[0, 0, 0], [3, 4, 0]]), [5.0, 5.0])
+
+
+def test_cell_candidates_keep_explicit_poses_and_follow_the_seed():
+    import dataclasses
+
+    cell = CellConfig.default()
+    given = np.stack([np.eye(4), pose_to_matrix([0.1, 0.2, 0.3], [0.0, 0.0, 0.0, 1.0])])
+    left, right = cell.arms
+    mixed = dataclasses.replace(cell, arms=(dataclasses.replace(left, candidate_poses=given),
+                                            right))
+    sets = cell_candidates(mixed, seed=3)
+    np.testing.assert_array_equal(sets[left.name], given)     # kept as given
+    # The seed argument decides the generated sets; None is the cell's own seed.
+    default = cell_candidates(cell)
+    np.testing.assert_array_equal(cell_candidates(cell, seed=cell.candidate_seed)[right.name],
+                                  default[right.name])
+    other = cell_candidates(cell, seed=cell.candidate_seed + 1)
+    assert not np.array_equal(other[right.name], default[right.name])
+    np.testing.assert_array_equal(sets[right.name], cell_candidates(cell, seed=3)[right.name])
