@@ -6,6 +6,7 @@ session fails if any process of ours is still alive at its end.
 """
 from __future__ import annotations
 
+import collections
 import contextlib
 import os
 from pathlib import Path
@@ -66,9 +67,25 @@ def wait_for_answers(futures: list, timeout: float, what: str) -> None:
                              f'none for calls {missing}') from None
 
 
-def free_domain_id() -> int:
-    """A random ROS domain (1..100), so that parallel runs on one machine do not meet."""
-    return _rng.randint(1, 100)
+# Domains a module-scoped node holds for its module's life, and the ones handed out last: a
+# test drawn onto the domain of a node that still runs hears that node (a per-test client
+# drawn onto the module mapping node's domain once counted its earlier fusions as its own).
+_reserved_domains: set[int] = set()
+_recent_domains: collections.deque = collections.deque(maxlen=40)
+
+
+def free_domain_id(reserve: bool = False) -> int:
+    """A random ROS domain (1..100), so that parallel runs on one machine do not meet; within
+    this session never one that a module-scoped node holds (``reserve`` marks the domain so,
+    for the session) nor one of the last 40 handed out.
+    """
+    choices = [d for d in range(1, 101)
+               if d not in _reserved_domains and d not in _recent_domains]
+    domain = _rng.choice(choices)
+    _recent_domains.append(domain)
+    if reserve:
+        _reserved_domains.add(domain)
+    return domain
 
 
 @pytest.fixture
@@ -214,7 +231,7 @@ def start_mapping_node(tmp: Path, params: dict[str, Any]) -> tuple[NodeProcess, 
     domain, ``params`` for every node, its log in ``tmp``; the caller stops it. Returns the
     node and its environment (``ROS_DOMAIN_ID`` for the test's client).
     """
-    env = dict(os.environ, ROS_DOMAIN_ID=str(free_domain_id()),
+    env = dict(os.environ, ROS_DOMAIN_ID=str(free_domain_id(reserve=True)),
                ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', PYTHONUNBUFFERED='1')
     env.setdefault('NUMBA_CACHE_DIR', str(REPO / '.cache' / 'numba'))
     pfile = write_params(tmp / 'params.yaml', '/**', None, shared=params)
