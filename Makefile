@@ -23,6 +23,7 @@ bench: setup
 	$(VENV)/bin/nbv bench mapping
 	$(VENV)/bin/nbv bench plan
 	$(VENV)/bin/nbv bench delivery
+	$(VENV)/bin/nbv bench idle
 
 # The long forms of the load tests (10 minutes of continuous fusion, a minute of full-size
 # maps) and the fault tests once more; make test runs the short forms.
