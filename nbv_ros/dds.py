@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
-from typing import MutableMapping
+from typing import Mapping, MutableMapping
 
 from nbv_config.cell import config_file
 
@@ -33,6 +33,14 @@ def profile_path() -> Path:
     return config_file('fastdds.xml')
 
 
+def uses_fast_dds(environ: Mapping[str, str] | None = None) -> bool:
+    """Whether ``RMW_IMPLEMENTATION`` (default: this process's environment) names Fast DDS,
+    the Jazzy default when it is unset or empty.
+    """
+    env = os.environ if environ is None else environ
+    return (env.get('RMW_IMPLEMENTATION') or FAST_DDS_RMWS[0]) in FAST_DDS_RMWS
+
+
 def use_cell_profile(environ: MutableMapping[str, str] | None = None) -> Path | None:
     """Point Fast DDS at the cell's profile unless the user chose otherwise.
 
@@ -44,7 +52,7 @@ def use_cell_profile(environ: MutableMapping[str, str] | None = None) -> Path | 
     env = os.environ if environ is None else environ
     if env.get(OPT_OUT_VARIABLE, '').strip().lower() in ('0', 'off', 'none', 'false'):
         return None
-    if (env.get('RMW_IMPLEMENTATION') or FAST_DDS_RMWS[0]) not in FAST_DDS_RMWS:
+    if not uses_fast_dds(env):
         return None
     if any(env.get(name) for name in USER_DDS_VARIABLES):
         return None

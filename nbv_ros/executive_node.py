@@ -547,10 +547,8 @@ class ExecutiveNode(Node):
                 raise StepFailed(f'{step}: no answer within {timeout:g} s') from None
             if future.done():
                 return future.result()
-            if lost:
-                client.remove_pending_request(future)
-                self._raise_if_lost(client, lost, step)
             client.remove_pending_request(future)
+            self._raise_if_lost(client, lost, step)
             servers |= new
             self.get_logger().warning(f'{step}: a new {client.srv_name} server appeared (a '
                                       'restart?); asking it')

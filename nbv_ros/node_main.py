@@ -14,7 +14,7 @@ from rclpy.executors import (
 from rclpy.node import Node
 
 from nbv_config.cell import ParameterError
-from nbv_ros.dds import use_cell_profile
+from nbv_ros.dds import use_cell_profile, uses_fast_dds
 from nbv_ros.executors import PoolExecutor
 from nbv_ros.shm import remove_stale_segments
 
@@ -41,9 +41,7 @@ def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None,
     """
     use_cell_profile()
     # Before this process's own participant exists: what killed processes left in /dev/shm.
-    cleanup = (remove_stale_segments()
-               if os.environ.get('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp').startswith(
-                   'rmw_fastrtps') else None)
+    cleanup = remove_stale_segments() if uses_fast_dds() else None
     rclpy.init(args=args)
     node = None
     status = 0

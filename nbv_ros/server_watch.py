@@ -16,9 +16,8 @@ from typing import Mapping
 @dataclass
 class _Service:
     nodes: tuple[str, ...] = ()      # the nodes serving it at the last poll
-    last_nodes: tuple[str, ...] = ()  # the nodes that served it before it was gone
+    last_nodes: tuple[str, ...] = ()  # the nodes that served it last (empty: never served)
     gone_since: float | None = None
-    seen: bool = False               # had a server at some poll
 
 
 class ServerWatch:
@@ -43,9 +42,8 @@ class ServerWatch:
                     notes.append(f"{', '.join(nodes)} is back: {name} has a server again "
                                  f'after {now - state.gone_since:.1f} s')
                 state.gone_since = None
-                state.seen = True
                 state.last_nodes = nodes
-            elif state.seen and state.gone_since is None:
+            elif state.last_nodes and state.gone_since is None:
                 state.gone_since = now
                 notes.append(f"{', '.join(state.last_nodes)} is gone: {name} has no server "
                              '(the node died or is cut off)')
